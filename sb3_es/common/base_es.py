@@ -1,0 +1,321 @@
+"""BaseES: the SB3 ``BaseAlgorithm`` that runs an ask/tell Evolution Strategy on a policy's weights.
+
+One generation = ask the strategy for candidates, roll every candidate out on the model's VecEnv
+(:mod:`sb3_es.common.evaluation`), tell the strategy the negated training fitness, load the new
+mean into the policy. ``num_timesteps`` counts environment steps and callbacks get ``on_step``
+once per VecEnv step, as with PPO. The ES math lives in :mod:`sb3_es.strategies`.
+"""
+
+from __future__ import annotations
+
+import copy
+import io
+import json
+import math
+import numbers
+import pathlib
+import sys
+import time
+import zipfile
+from collections.abc import Iterable
+from typing import Any, ClassVar, TypeVar
+
+import numpy as np
+import torch as th
+from stable_baselines3.common.base_class import BaseAlgorithm
+from stable_baselines3.common.callbacks import BaseCallback
+from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback
+from stable_baselines3.common.utils import safe_mean
+
+from sb3_es.common.evaluation import RolloutResult, evaluate_candidates
+from sb3_es.policies import LinearPolicy, MlpPolicy, check_spaces
+from sb3_es.strategies import EvolutionStrategy, resolve_population_size
+
+SelfBaseES = TypeVar("SelfBaseES", bound="BaseES")
+
+#: name of the zip member holding the strategy state next to SB3's own files
+STRATEGY_STATE_FILE = "es_state.npz"
+
+
+class BaseES(BaseAlgorithm):
+    """Evolution Strategy over the weights of a :class:`~sb3_es.policies.LinearPolicy`.
+
+    :param policy: ``"LinearPolicy"`` (the paper's), ``"MlpPolicy"`` or a policy class
+    :param env: the environment to learn from (if registered in Gym, can be str)
+    :param sigma0: initial step size of the search distribution (> 0)
+    :param population_size: candidates per generation: an int >= 2, ``"default"`` (4 + floor(3 ln n),
+        Hansen) or ``"paper"`` (min(128, max(32, floor(n/2))), the paper's lambda_def)
+    :param n_eval_episodes: episodes per candidate; its fitness is their mean
+    :param alive_bonus_offset: added to the reward of every step for the *training fitness only*
+        (e.g. -1 on Hopper/Walker2d/Ant and -5 on Humanoid removes the healthy bonus, as in ARS and
+        the paper); logged returns and evaluations use the true return
+    :param policy_kwargs: keyword arguments for the policy (``net_arch``, ``bias``, ...)
+    :param stats_window_size: window for the rollout logging averages (episodes)
+    :param tensorboard_log: the log location for tensorboard (if None, no logging)
+    :param seed: seed for the strategy, the episodes and the environment
+    :param verbose: 0 no output, 1 info messages (training logs), 2 debug
+    :param device: device of the torch policy (the ES itself runs in numpy on the CPU)
+    :param _init_setup_model: whether or not to build the model on creation
+    """
+
+    policy_aliases: ClassVar[dict[str, type[LinearPolicy]]] = {"LinearPolicy": LinearPolicy, "MlpPolicy": MlpPolicy}
+    #: the numpy strategy class, set by each algorithm
+    strategy_class: ClassVar[type[EvolutionStrategy]]
+    policy: LinearPolicy
+    strategy: EvolutionStrategy
+
+    def __init__(
+        self,
+        policy: str | type[LinearPolicy],
+        env: GymEnv | str | None,
+        sigma0: float = 0.1,
+        population_size: int | str = "default",
+        n_eval_episodes: int = 1,
+        alive_bonus_offset: float = 0.0,
+        policy_kwargs: dict[str, Any] | None = None,
+        stats_window_size: int = 100,
+        tensorboard_log: str | None = None,
+        seed: int | None = None,
+        verbose: int = 0,
+        device: th.device | str = "auto",
+        _init_setup_model: bool = True,
+    ) -> None:
+        # check cheap hyperparameters before any environment is built
+        if isinstance(sigma0, bool) or not isinstance(sigma0, numbers.Real) or not (math.isfinite(sigma0) and sigma0 > 0):
+            raise ValueError(f"sigma0 must be a finite float > 0, got {sigma0!r}")
+        resolve_population_size(population_size, 1)
+        if isinstance(n_eval_episodes, bool) or not isinstance(n_eval_episodes, numbers.Integral) or n_eval_episodes < 1:
+            raise ValueError(f"n_eval_episodes must be an int >= 1, got {n_eval_episodes!r}")
+        if isinstance(alive_bonus_offset, bool) or not isinstance(alive_bonus_offset, numbers.Real):
+            raise TypeError(f"alive_bonus_offset must be a float, got {alive_bonus_offset!r}")
+        if not math.isfinite(alive_bonus_offset):
+            raise ValueError(f"alive_bonus_offset must be finite, got {alive_bonus_offset!r}")
+        super().__init__(
+            policy=policy,
+            env=env,
+            learning_rate=0.0,  # unused: ES has no gradient step
+            policy_kwargs=policy_kwargs,
+            stats_window_size=stats_window_size,
+            tensorboard_log=tensorboard_log,
+            verbose=verbose,
+            device=device,
+            support_multi_env=True,
+            seed=seed,
+        )
+        self.sigma0 = float(sigma0)
+        self.population_size = population_size
+        self.n_eval_episodes = int(n_eval_episodes)
+        self.alive_bonus_offset = float(alive_bonus_offset)
+        self.best_candidate: np.ndarray | None = None
+        self.best_fitness = -math.inf
+        self._last_fitness: np.ndarray | None = None
+        if _init_setup_model:
+            self._setup_model()
+
+    # ------------------------------------------------------------------ setup
+    def _setup_model(self) -> None:
+        check_spaces(self.observation_space, self.action_space)
+        self.set_random_seed(self.seed)
+        self.policy = self.policy_class(self.observation_space, self.action_space, **self.policy_kwargs)
+        self.policy = self.policy.to(self.device)
+        strategy_seed, episode_seed = np.random.SeedSequence(self.seed).spawn(2)
+        self.strategy = self.strategy_class(
+            self.policy.n_params,
+            self.sigma0,
+            population_size=self.population_size,
+            mean0=self.policy.get_flat_parameters(),
+            seed=int(strategy_seed.generate_state(1)[0]),
+        )
+        self._episode_rng = np.random.default_rng(episode_seed)
+
+    def _excluded_save_params(self) -> list[str]:
+        return [*super()._excluded_save_params(), "strategy"]
+
+    # ------------------------------------------------------------------ training loop
+    def learn(
+        self: SelfBaseES,
+        total_timesteps: int,
+        callback: MaybeCallback = None,
+        log_interval: int = 10,
+        tb_log_name: str = "ES",
+        reset_num_timesteps: bool = True,
+        progress_bar: bool = False,
+    ) -> SelfBaseES:
+        """Run whole generations until ``total_timesteps`` environment steps have been taken.
+
+        :param total_timesteps: environment steps to train for (the last generation is completed)
+        :param callback: callback(s) called at every VecEnv step
+        :param log_interval: dump the logs every ``log_interval`` generations
+        :param tb_log_name: name of the run for TensorBoard logging
+        :param reset_num_timesteps: whether to reset the current timestep count
+        :param progress_bar: display a progress bar using tqdm and rich
+        :return: the trained model
+        """
+        if self._last_obs is None:
+            # every generation resets its slots itself; skip SB3's unseeded reset (it would feed
+            # VecNormalize statistics that an uninterrupted run never sees and break exact resume)
+            self._last_obs = np.zeros((1,))  # type: ignore[assignment]
+        total_timesteps, callback = self._setup_learn(
+            total_timesteps, callback, reset_num_timesteps, tb_log_name, progress_bar
+        )
+        callback.on_training_start(locals(), globals())
+        assert self.env is not None, "You must set the environment before calling learn()"
+        while self.num_timesteps < total_timesteps:
+            if not self._run_generation(callback):
+                break
+            self._update_current_progress_remaining(self.num_timesteps, total_timesteps)
+            if log_interval is not None and log_interval > 0 and self.strategy.generation % log_interval == 0:
+                self.dump_logs()
+        callback.on_training_end()
+        return self
+
+    def _run_generation(self, callback: BaseCallback) -> bool:
+        """Ask, evaluate, tell. Returns False when a callback stopped training (the generation is dropped)."""
+        assert self.env is not None
+        n_envs = self.env.num_envs
+        candidates = self.strategy.ask()
+        seed = int(self._episode_rng.integers(0, 2**31 - 1 - n_envs))
+        callback.on_rollout_start()
+
+        def step_hook(new_obs: np.ndarray, rewards: np.ndarray, dones: np.ndarray, infos: list) -> bool:
+            self.num_timesteps += n_envs
+            callback.update_locals({"new_obs": new_obs, "rewards": rewards, "dones": dones, "infos": infos})
+            return callback.on_step()
+
+        result = evaluate_candidates(self.env, self.policy, candidates, self.n_eval_episodes, seed, step_hook)
+        callback.on_rollout_end()
+        if not result.completed:
+            return False
+        self._tell(candidates, result)
+        return not result.stop_requested
+
+    def _tell(self, candidates: np.ndarray, result: RolloutResult) -> None:
+        fitness = result.fitness(self.alive_bonus_offset)
+        self.strategy.tell(candidates, -fitness)  # strategies minimize
+        best = int(np.argmax(fitness))
+        if fitness[best] > self.best_fitness:
+            self.best_fitness = float(fitness[best])
+            self.best_candidate = candidates[best].copy()
+        self.policy.set_flat_parameters(self.strategy.mean)
+        now = time.time()
+        for ret, length in zip(result.returns.ravel(), result.lengths.ravel(), strict=True):
+            self.ep_info_buffer.append({"r": float(ret), "l": int(length), "t": now})  # type: ignore[union-attr]
+        self._episode_num += result.returns.size
+        self._last_fitness = fitness
+
+    # ------------------------------------------------------------------ logging
+    def dump_logs(self) -> None:
+        """Write the training log (rollout, train and time keys)."""
+        time_elapsed = max((time.time_ns() - self.start_time) / 1e9, sys.float_info.epsilon)
+        fps = int((self.num_timesteps - self._num_timesteps_at_start) / time_elapsed)
+        if self.ep_info_buffer:
+            self.logger.record("rollout/ep_rew_mean", safe_mean([ep["r"] for ep in self.ep_info_buffer]))
+            self.logger.record("rollout/ep_len_mean", safe_mean([ep["l"] for ep in self.ep_info_buffer]))
+        fitness = self._last_fitness
+        if fitness is not None:
+            self.logger.record("train/fitness_mean", float(np.mean(fitness)))
+            self.logger.record("train/fitness_max", float(np.max(fitness)))
+            self.logger.record("train/fitness_std", float(np.std(fitness)))
+        self.logger.record("train/best_fitness", self.best_fitness)
+        self.logger.record("train/sigma", self.strategy.sigma)
+        self.logger.record("train/generation", self.strategy.generation)
+        self.logger.record("train/population_size", self.strategy.population_size)
+        self.logger.record("train/n_resets", self.strategy.n_resets)
+        self.logger.record("time/fps", fps)
+        self.logger.record("time/time_elapsed", int(time_elapsed), exclude="tensorboard")
+        self.logger.record("time/total_timesteps", self.num_timesteps, exclude="tensorboard")
+        self.logger.dump(step=self.num_timesteps)
+
+    # ------------------------------------------------------------------ best candidate
+    def policy_from_weights(self, weights: np.ndarray) -> LinearPolicy:
+        """A copy of the policy with the given flat weights (e.g. ``model.best_candidate``).
+
+        :param weights: flat parameter vector of length ``policy.n_params``
+        :return: a new policy object; the model's own policy is unchanged
+        """
+        policy = copy.deepcopy(self.policy)
+        policy.set_flat_parameters(weights)
+        return policy
+
+    # ------------------------------------------------------------------ save / load
+    def save(
+        self,
+        path: str | pathlib.Path | io.BufferedIOBase,
+        exclude: Iterable[str] | None = None,
+        include: Iterable[str] | None = None,
+    ) -> None:
+        """Save the model as SB3 does, plus the whole strategy state (RNG included) as an npz member.
+
+        :param path: path (".zip" added when it has no suffix) or a writable, seekable file object
+        :param exclude: attributes to exclude in addition to the default ones
+        :param include: attributes to include even if excluded by default
+        """
+        path = _zip_path(path, for_writing=True)
+        super().save(path, exclude=exclude, include=include)
+        if isinstance(path, io.IOBase):
+            path.seek(0)
+        with zipfile.ZipFile(path, mode="a") as archive, archive.open(STRATEGY_STATE_FILE, "w", force_zip64=True) as f:
+            _write_state(f, self.strategy.get_state())
+
+    @classmethod
+    def load(  # type: ignore[override]
+        cls: type[SelfBaseES],
+        path: str | pathlib.Path | io.BufferedIOBase,
+        env: GymEnv | None = None,
+        device: th.device | str = "auto",
+        custom_objects: dict[str, Any] | None = None,
+        print_system_info: bool = False,
+        force_reset: bool = True,
+        **kwargs: Any,
+    ) -> SelfBaseES:
+        """Load a model saved by :meth:`save`; ``env`` may be omitted for prediction (rl-zoo3's enjoy does).
+
+        :param path: path (".zip" tried when missing) or file object
+        :param env: new environment (must have the saved spaces)
+        :param device: device of the policy
+        :param custom_objects: objects that replace saved ones (see SB3)
+        :param print_system_info: print saved and current system info
+        :param force_reset: reset the environment before training
+        :param kwargs: attributes to change on the loaded model
+        :return: the loaded model, strategy state included
+        """
+        path = _zip_path(path, for_writing=False)
+        model = super().load(path, env, device, custom_objects, print_system_info, force_reset, **kwargs)
+        if isinstance(path, io.IOBase):
+            path.seek(0)
+        with zipfile.ZipFile(path) as archive:
+            if STRATEGY_STATE_FILE not in archive.namelist():
+                raise ValueError(f"{path!r} has no {STRATEGY_STATE_FILE}: not saved by an sb3-es algorithm")
+            with archive.open(STRATEGY_STATE_FILE) as f:
+                state = _read_state(f)
+        model.strategy.set_state(state)
+        model.policy.set_flat_parameters(model.strategy.mean)
+        return model
+
+
+def _zip_path(path: Any, for_writing: bool) -> Any:
+    """Resolve a save/load path the way SB3's ``open_path`` does (adding ".zip")."""
+    if isinstance(path, io.IOBase):
+        return path
+    p = pathlib.Path(path)
+    if for_writing:
+        return p.with_name(p.name + ".zip") if p.suffix == "" else p
+    if not p.exists() and pathlib.Path(f"{p}.zip").exists():
+        return pathlib.Path(f"{p}.zip")
+    return p
+
+
+def _write_state(f: Any, state: dict[str, Any]) -> None:
+    """Arrays as raw npz entries, everything else as one JSON entry (no pickle)."""
+    arrays = {k: v for k, v in state.items() if isinstance(v, np.ndarray)}
+    meta = {k: (v.item() if isinstance(v, np.generic) else v) for k, v in state.items() if k not in arrays}
+    np.savez(f, __meta__=np.array(json.dumps(meta)), **arrays)
+
+
+def _read_state(f: Any) -> dict[str, Any]:
+    with np.load(io.BytesIO(f.read()), allow_pickle=False) as data:
+        state: dict[str, Any] = json.loads(str(data["__meta__"]))
+        for key in data.files:
+            if key != "__meta__":
+                state[key] = data[key]  # npy keeps the memory order (C stays Fortran-ordered)
+    return state

@@ -1,0 +1,34 @@
+"""Numpy ask/tell Evolution Strategies (minimizing). No torch, gymnasium or SB3 in here."""
+
+from sb3_es.strategies.base import (
+    MAX_CONDITION,
+    POPULATION_SIZE_CHOICES,
+    CovarianceAdaptation,
+    EvolutionStrategy,
+    default_population_size,
+    paper_population_size,
+    resolve_population_size,
+)
+from sb3_es.strategies.cma import CMAStrategy
+from sb3_es.strategies.csa import CSAStrategy
+from sb3_es.strategies.sep_cma import SepCMAStrategy
+
+STRATEGIES: dict[str, type[EvolutionStrategy]] = {
+    "csa": CSAStrategy,
+    "sep_cma": SepCMAStrategy,
+    "cma": CMAStrategy,
+}
+
+__all__ = [
+    "MAX_CONDITION",
+    "POPULATION_SIZE_CHOICES",
+    "STRATEGIES",
+    "CMAStrategy",
+    "CSAStrategy",
+    "CovarianceAdaptation",
+    "EvolutionStrategy",
+    "SepCMAStrategy",
+    "default_population_size",
+    "paper_population_size",
+    "resolve_population_size",
+]

@@ -1,0 +1,325 @@
+"""The template every Evolution Strategy here follows: ask, rank, recombine, adapt.
+
+Notation and constants follow N. Hansen, "The CMA Evolution Strategy: A Tutorial",
+arXiv:1604.00772 (2016), cited below as "tutorial eq. (k)". All strategies *minimize*.
+
+A strategy subclass supplies only what differs between CSA-ES, sep-CMA-ES and CMA-ES:
+
+* ``_sample(z)``: map standard normal vectors ``z`` to steps ``y ~ N(0, C)``;
+* ``_whiten(y)``: apply ``C^{-1/2}`` to one step (for the sigma path);
+* ``_adapt_shape(y_sel, y_w, h_sigma)``: update ``C`` (nothing for CSA);
+* ``_shape_condition()`` and ``_reset_shape()``: for the degeneracy guard.
+"""
+
+from __future__ import annotations
+
+import copy
+import math
+import numbers
+import warnings
+from typing import Any
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+#: condition number of C above which the strategy is reset (issue "Core", degeneracy guard)
+MAX_CONDITION = 1e14
+
+POPULATION_SIZE_CHOICES = ("default", "paper")
+
+
+def default_population_size(n: int) -> int:
+    """lambda = 4 + floor(3 ln n), tutorial eq. (48)."""
+    return 4 + math.floor(3 * math.log(n))
+
+
+def paper_population_size(n: int) -> int:
+    """lambda_def = min(128, max(32, floor(n / 2))), the paper's appendix table of ES hyperparameters."""
+    return min(128, max(32, n // 2))
+
+
+def resolve_population_size(population_size: int | str | None, n: int) -> int:
+    """Turn the ``population_size`` argument into an int (None means ``"default"``)."""
+    if population_size is None or (isinstance(population_size, str) and population_size == "default"):
+        return default_population_size(n)
+    if isinstance(population_size, str):
+        if population_size == "paper":
+            return paper_population_size(n)
+        raise ValueError(f"population_size must be an int >= 2 or one of {POPULATION_SIZE_CHOICES}, got {population_size!r}")
+    if isinstance(population_size, bool) or not isinstance(population_size, numbers.Integral):
+        raise TypeError(
+            f"population_size must be an int >= 2 or one of {POPULATION_SIZE_CHOICES}, "
+            f"got {type(population_size).__name__} {population_size!r}"
+        )
+    if population_size < 2:
+        raise ValueError(f"population_size must be >= 2, got {population_size}")
+    return int(population_size)
+
+
+class EvolutionStrategy:
+    """(mu/mu_w, lambda)-ES with cumulative step-size adaptation; subclasses add covariance adaptation.
+
+    :param n: dimension of the search space (number of policy weights), >= 1
+    :param sigma0: initial step size, finite and > 0
+    :param population_size: lambda, an int >= 2, ``"default"`` (4 + floor(3 ln n)) or ``"paper"``
+        (min(128, max(32, floor(n/2)))); None means ``"default"``
+    :param mean0: initial mean, shape (n,); zeros by default (the paper's m0 = 0)
+    :param seed: seed of the strategy's own ``np.random.Generator`` (kept in its state)
+    """
+
+    n: int
+    sigma0: float
+    population_size: int
+    mu: int
+    weights: NDArray[np.float64]
+    mu_eff: float
+    c_m: float
+    c_sigma: float
+    d_sigma: float
+    chi_n: float
+    p_sigma: NDArray[np.float64]
+    n_resets: int
+    _mean: NDArray[np.float64]
+    _sigma: float
+    _generation: int
+    _rng: np.random.Generator
+
+    def __init__(
+        self,
+        n: int,
+        sigma0: float,
+        population_size: int | str | None = None,
+        mean0: ArrayLike | None = None,
+        seed: int | None = None,
+    ) -> None:
+        if isinstance(n, bool) or not isinstance(n, numbers.Integral):
+            raise TypeError(f"n must be an int >= 1, got {type(n).__name__} {n!r}")
+        if n < 1:
+            raise ValueError(f"n must be >= 1, got {n}")
+        if isinstance(sigma0, bool) or not isinstance(sigma0, numbers.Real):
+            raise TypeError(f"sigma0 must be a finite float > 0, got {type(sigma0).__name__} {sigma0!r}")
+        if not (math.isfinite(sigma0) and sigma0 > 0):
+            raise ValueError(f"sigma0 must be a finite float > 0, got {sigma0!r}")
+        self.n = int(n)
+        self.sigma0 = float(sigma0)
+        self.population_size = resolve_population_size(population_size, self.n)
+        if mean0 is None:
+            mean = np.zeros(self.n)
+        else:
+            mean = np.array(mean0, dtype=np.float64).reshape(-1)
+            if mean.shape != (self.n,):
+                raise ValueError(f"mean0 must have shape ({self.n},), got {np.shape(mean0)}")
+            if not np.all(np.isfinite(mean)):
+                raise ValueError("mean0 must be finite")
+        self._rng = np.random.default_rng(seed)
+
+        n_, lam = self.n, self.population_size
+        # Selection and recombination, tutorial eq. (49) restricted to the mu positive weights
+        self.mu = lam // 2
+        w = math.log((lam + 1) / 2) - np.log(np.arange(1, self.mu + 1))
+        self.weights = w / w.sum()
+        self.mu_eff = float(1.0 / np.sum(self.weights**2))  # tutorial eq. (8)
+        self.c_m = 1.0  # learning rate of the mean, tutorial eq. (54)
+        # Step-size control, tutorial eq. (55)
+        self.c_sigma = (self.mu_eff + 2) / (n_ + self.mu_eff + 5)
+        self.d_sigma = 1 + 2 * max(0.0, math.sqrt((self.mu_eff - 1) / (n_ + 1)) - 1) + self.c_sigma
+        # E||N(0, I)|| approximation, tutorial eq. (44) text
+        self.chi_n = math.sqrt(n_) * (1 - 1 / (4 * n_) + 1 / (21 * n_**2))
+
+        self._mean = mean
+        self._sigma = self.sigma0
+        self.p_sigma = np.zeros(n_)
+        self._generation = 0
+        self.n_resets = 0
+        self._init_shape()
+
+    # ------------------------------------------------------------------ public API
+    @property
+    def mean(self) -> NDArray[np.float64]:
+        """Current mean of the search distribution (a copy)."""
+        return self._mean.copy()
+
+    @property
+    def sigma(self) -> float:
+        """Current global step size."""
+        return self._sigma
+
+    @property
+    def generation(self) -> int:
+        """Number of completed ``tell`` calls."""
+        return self._generation
+
+    def ask(self) -> NDArray[np.float64]:
+        """Sample ``population_size`` candidates x_k = m + sigma * y_k, y_k ~ N(0, C) (tutorial eq. (38)).
+
+        :return: array of shape (population_size, n)
+        """
+        z = self._rng.standard_normal((self.population_size, self.n))
+        return self._mean + self._sigma * self._sample(z)
+
+    def tell(self, solutions: ArrayLike, fitness: ArrayLike) -> None:
+        """Update the distribution from evaluated candidates (lower fitness is better).
+
+        :param solutions: array of shape (population_size, n), as returned by ``ask``
+        :param fitness: array of shape (population_size,); NaN/inf rank as worst (with a warning)
+        """
+        x, f = self._check_tell(solutions, fitness)
+        order = np.argsort(f, kind="stable")
+        y_sel = (x[order[: self.mu]] - self._mean) / self._sigma
+        y_w = self.weights @ y_sel  # tutorial eq. (41)
+        mean = self._mean + self.c_m * self._sigma * y_w  # tutorial eq. (42)
+        if np.all(np.isfinite(mean)):
+            self._mean = mean  # else: keep the last finite mean; the guard below resets the rest
+
+        c_s = self.c_sigma
+        self.p_sigma = (1 - c_s) * self.p_sigma + math.sqrt(c_s * (2 - c_s) * self.mu_eff) * self._whiten(y_w)  # eq. (43)
+        norm_p = float(np.linalg.norm(self.p_sigma))
+        # Heaviside h_sigma, tutorial Appendix A (stalls p_c when ||p_sigma|| is large); g+1 counts this update
+        h_sigma = norm_p / math.sqrt(1 - (1 - c_s) ** (2 * (self._generation + 1))) < (1.4 + 2 / (self.n + 1)) * self.chi_n
+        self._adapt_shape(y_sel, y_w, h_sigma)
+        with np.errstate(over="ignore"):  # an overflow to inf is caught by the degeneracy guard
+            self._sigma *= float(np.exp((c_s / self.d_sigma) * (norm_p / self.chi_n - 1)))  # eq. (44)
+        self._generation += 1
+        self._guard_degeneracy()
+
+    def get_state(self) -> dict[str, Any]:
+        """Everything needed to continue exactly where this strategy is, RNG included.
+
+        The values are numpy arrays, numbers and the bit generator's state dict (deep copies).
+        """
+        state = {k: copy.deepcopy(v) for k, v in self.__dict__.items() if k != "_rng"}
+        state["rng_state"] = copy.deepcopy(self._rng.bit_generator.state)
+        state["strategy"] = type(self).__name__
+        return state
+
+    def set_state(self, state: dict[str, Any]) -> None:
+        """Restore a state produced by ``get_state`` of the same strategy class and dimension.
+
+        :param state: the dict returned by ``get_state``
+        """
+        state = dict(state)
+        name = state.pop("strategy", None)
+        if name != type(self).__name__:
+            raise ValueError(f"state is of strategy {name!r}, cannot load it into {type(self).__name__}")
+        if "n" in self.__dict__ and state.get("n") != self.n:
+            raise ValueError(f"state has n={state.get('n')}, this strategy has n={self.n}")
+        rng_state = state.pop("rng_state")
+        bit_generator = getattr(np.random, rng_state["bit_generator"])()
+        bit_generator.state = rng_state
+        self.__dict__.update(copy.deepcopy(state))
+        self._rng = np.random.Generator(bit_generator)
+
+    def __getstate__(self) -> dict[str, Any]:
+        return self.get_state()
+
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        self.set_state(state)
+
+    def __repr__(self) -> str:
+        return (
+            f"{type(self).__name__}(n={self.n}, population_size={self.population_size}, "
+            f"sigma={self._sigma:.4g}, generation={self._generation})"
+        )
+
+    # ------------------------------------------------------------------ steps that differ
+    def _init_shape(self) -> None:
+        """Create the covariance state (CSA: none, C = I)."""
+
+    def _sample(self, z: NDArray[np.float64]) -> NDArray[np.float64]:
+        """Map rows of standard normals to N(0, C) (CSA: C = I)."""
+        return z
+
+    def _whiten(self, y: NDArray[np.float64]) -> NDArray[np.float64]:
+        """Return C^{-1/2} y (CSA: y)."""
+        return y
+
+    def _adapt_shape(self, y_sel: NDArray[np.float64], y_w: NDArray[np.float64], h_sigma: bool) -> None:
+        """Update C from the mu selected steps (CSA: nothing)."""
+
+    def _shape_condition(self) -> float:
+        """Condition number of C, or inf/NaN when C is broken (CSA: 1)."""
+        return 1.0
+
+    def _reset_shape(self) -> None:
+        """Reset C and its evolution path (CSA: nothing)."""
+
+    # ------------------------------------------------------------------ shared helpers
+    def _check_tell(self, solutions: ArrayLike, fitness: ArrayLike) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        x = np.asarray(solutions, dtype=np.float64)
+        if x.shape != (self.population_size, self.n):
+            raise ValueError(f"solutions must have shape ({self.population_size}, {self.n}), got {x.shape}")
+        f = np.asarray(fitness, dtype=np.float64)
+        if f.shape != (self.population_size,):
+            raise ValueError(f"fitness must have shape ({self.population_size},), got {np.shape(fitness)}")
+        bad = ~np.isfinite(f)
+        if bad.any():
+            warnings.warn(f"{int(bad.sum())} non-finite fitness value(s) ranked as worst", RuntimeWarning, stacklevel=3)
+            f = np.where(bad, np.inf, f)
+        return x, f
+
+    def _guard_degeneracy(self) -> None:
+        """Reset C and the paths (keeping the mean) when sigma or C has degenerated."""
+        sigma_ok = math.isfinite(self._sigma) and self._sigma > 0
+        cond = self._shape_condition()
+        finite = np.all(np.isfinite(self.p_sigma)) and np.all(np.isfinite(self._mean))
+        if sigma_ok and finite and math.isfinite(cond) and cond <= MAX_CONDITION:
+            return
+        warnings.warn(
+            f"{type(self).__name__}: degenerate distribution at generation {self._generation} "
+            f"(sigma={self._sigma!r}, condition={cond!r}); resetting C and the evolution paths",
+            RuntimeWarning,
+            stacklevel=3,
+        )
+        self.n_resets += 1
+        if not sigma_ok:
+            self._sigma = self.sigma0
+        self.p_sigma = np.zeros(self.n)
+        self._reset_shape()
+
+
+class CovarianceAdaptation(EvolutionStrategy):
+    """Shared part of sep-CMA-ES and CMA-ES: the rank-one path p_c and the rank-one + rank-mu update.
+
+    Subclasses say how ``C`` is stored (diagonal or full) through ``_update_covariance``.
+    """
+
+    c_c: float
+    c_1: float
+    c_mu: float
+    p_c: NDArray[np.float64]
+
+    def _learning_rate_factor(self) -> float:
+        """Factor applied to c_1 and c_mu (1 for full C; Ros & Hansen 2008 use (n+2)/3 for diagonal C)."""
+        return 1.0
+
+    def _init_shape(self) -> None:
+        n, mu_eff = self.n, self.mu_eff
+        self.c_c = (4 + mu_eff / n) / (n + 4 + 2 * mu_eff / n)  # tutorial eq. (56)
+        alpha_cov = 2.0  # tutorial eq. (57)
+        c_1 = alpha_cov / ((n + 1.3) ** 2 + mu_eff)  # tutorial eq. (57)
+        c_mu = min(1 - c_1, alpha_cov * (0.25 + mu_eff + 1 / mu_eff - 2) / ((n + 2) ** 2 + alpha_cov * mu_eff / 2))  # eq. (58)
+        factor = self._learning_rate_factor()
+        self.c_1 = min(1.0, c_1 * factor)
+        self.c_mu = min(1 - self.c_1, c_mu * factor)
+        self._reset_shape()
+
+    def _reset_shape(self) -> None:
+        self.p_c = np.zeros(self.n)
+        self._reset_covariance()
+
+    def _adapt_shape(self, y_sel: NDArray[np.float64], y_w: NDArray[np.float64], h_sigma: bool) -> None:
+        c_c = self.c_c
+        self.p_c = (1 - c_c) * self.p_c + h_sigma * math.sqrt(c_c * (2 - c_c) * self.mu_eff) * y_w  # tutorial eq. (45)
+        delta_h = (1 - h_sigma) * c_c * (2 - c_c)  # delta(h_sigma), tutorial Appendix A
+        decay = 1 + self.c_1 * delta_h - self.c_1 - self.c_mu  # tutorial eq. (47), positive weights only
+        vectors = np.vstack([self.p_c[None, :], y_sel])
+        coefficients = np.concatenate([[self.c_1], self.c_mu * self.weights])
+        self._update_covariance(decay, vectors, coefficients)
+
+    # --- storage-specific steps
+    def _reset_covariance(self) -> None:
+        raise NotImplementedError
+
+    def _update_covariance(self, decay: float, vectors: NDArray[np.float64], coefficients: NDArray[np.float64]) -> None:
+        """C <- decay * C + sum_k coefficients[k] * vectors[k] vectors[k]^T (diagonal part only for sep)."""
+        raise NotImplementedError
