@@ -255,7 +255,7 @@ class BaseES(BaseAlgorithm):
         if isinstance(path, io.IOBase):
             path.seek(0)
         with zipfile.ZipFile(path, mode="a") as archive, archive.open(STRATEGY_STATE_FILE, "w", force_zip64=True) as f:
-            _write_state(f, self.strategy.get_state())
+            _write_state(f, self.strategy.get_state(), {"episode_rng": self._episode_rng.bit_generator.state})
 
     @classmethod
     def load(  # type: ignore[override]
@@ -287,8 +287,9 @@ class BaseES(BaseAlgorithm):
             if STRATEGY_STATE_FILE not in archive.namelist():
                 raise ValueError(f"{path!r} has no {STRATEGY_STATE_FILE}: not saved by an sb3-es algorithm")
             with archive.open(STRATEGY_STATE_FILE) as f:
-                state = _read_state(f)
+                state, extra = _read_state(f)
         model.strategy.set_state(state)
+        model._episode_rng.bit_generator.state = extra["episode_rng"]
         model.policy.set_flat_parameters(model.strategy.mean)
         return model
 
@@ -305,17 +306,18 @@ def _zip_path(path: Any, for_writing: bool) -> Any:
     return p
 
 
-def _write_state(f: Any, state: dict[str, Any]) -> None:
-    """Arrays as raw npz entries, everything else as one JSON entry (no pickle)."""
+def _write_state(f: Any, state: dict[str, Any], extra: dict[str, Any]) -> None:
+    """Strategy arrays as raw npz entries; its other values and ``extra`` as one JSON entry (no pickle)."""
     arrays = {k: v for k, v in state.items() if isinstance(v, np.ndarray)}
     meta = {k: (v.item() if isinstance(v, np.generic) else v) for k, v in state.items() if k not in arrays}
-    np.savez(f, __meta__=np.array(json.dumps(meta)), **arrays)
+    np.savez(f, __meta__=np.array(json.dumps({"strategy": meta, "extra": extra})), **arrays)
 
 
-def _read_state(f: Any) -> dict[str, Any]:
+def _read_state(f: Any) -> tuple[dict[str, Any], dict[str, Any]]:
     with np.load(io.BytesIO(f.read()), allow_pickle=False) as data:
-        state: dict[str, Any] = json.loads(str(data["__meta__"]))
+        meta = json.loads(str(data["__meta__"]))
+        state: dict[str, Any] = meta["strategy"]
         for key in data.files:
             if key != "__meta__":
                 state[key] = data[key]  # npy keeps the memory order (C stays Fortran-ordered)
-    return state
+    return state, meta["extra"]

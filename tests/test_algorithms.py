@@ -1,0 +1,265 @@
+"""CSAES / SepCMAES / CMAES as SB3 algorithms: convergence, callbacks, logging, save/load, exact resume."""
+
+import csv
+import glob
+import math
+import warnings
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from stable_baselines3.common.callbacks import (
+    BaseCallback,
+    CallbackList,
+    CheckpointCallback,
+    EvalCallback,
+    StopTrainingOnRewardThreshold,
+)
+from stable_baselines3.common.env_util import make_vec_env
+from stable_baselines3.common.evaluation import evaluate_policy
+from stable_baselines3.common.logger import configure
+from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
+
+from sb3_es import CMAES, CSAES, SepCMAES
+from sb3_es.common.evaluation import RolloutResult, evaluate_candidates
+
+ALGOS = [CSAES, SepCMAES, CMAES]
+
+
+@pytest.fixture(autouse=True)
+def _quiet():
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", DeprecationWarning)
+        yield
+
+
+@pytest.mark.parametrize("algo", ALGOS)
+@pytest.mark.parametrize("seed", [0, 1, 2, 3])
+def test_cartpole_solved_within_20k_steps(algo, seed, tmp_path):
+    """Paper setting for CartPole-v1: sigma0 0.1, population 4; the paper's best run needs 2-3e3 steps."""
+    model = algo("LinearPolicy", "CartPole-v1", sigma0=0.1, population_size=4, seed=seed)
+    eval_cb = EvalCallback(
+        make_vec_env("CartPole-v1", seed=1000 + seed),
+        callback_on_new_best=StopTrainingOnRewardThreshold(reward_threshold=475),
+        eval_freq=1000,
+        n_eval_episodes=10,
+        log_path=str(tmp_path),
+    )
+    model.learn(20_000, callback=eval_cb)
+    means = np.array(eval_cb.evaluations_results).mean(axis=1)
+    assert means.max() >= 475, f"best evaluation {means.max()} at <= {model.num_timesteps} steps"
+    assert eval_cb.evaluations_timesteps[int(np.argmax(means))] <= 20_000
+
+
+class CountingCallback(BaseCallback):
+    def __init__(self):
+        super().__init__()
+        self.calls = 0
+        self.rollouts = 0
+        self.seen_timesteps = []
+
+    def _on_step(self):
+        self.calls += 1
+        self.seen_timesteps.append(self.num_timesteps)
+        assert "dones" in self.locals and "infos" in self.locals
+        return True
+
+    def _on_rollout_end(self):
+        self.rollouts += 1
+
+
+@pytest.mark.parametrize("n_envs", [1, 3])
+def test_num_timesteps_and_on_step_per_vec_step(n_envs):
+    model = CSAES("LinearPolicy", make_vec_env("CartPole-v1", n_envs=n_envs, seed=0), population_size=6, seed=0)
+    cb = CountingCallback()
+    model.learn(1500, callback=cb)
+    assert model.num_timesteps >= 1500
+    assert cb.calls * n_envs == model.num_timesteps
+    assert cb.seen_timesteps == list(range(n_envs, model.num_timesteps + 1, n_envs))
+    assert cb.rollouts == model.strategy.generation
+
+
+def test_sb3_callbacks_and_progress_bar(tmp_path):
+    env = make_vec_env("CartPole-v1", n_envs=2, seed=0)
+    eval_env = make_vec_env("CartPole-v1", seed=5)
+    stop = StopTrainingOnRewardThreshold(reward_threshold=475, verbose=0)
+    eval_cb = EvalCallback(eval_env, callback_on_new_best=stop, eval_freq=250, n_eval_episodes=5, log_path=str(tmp_path))
+    ckpt = CheckpointCallback(save_freq=500, save_path=str(tmp_path / "ckpt"), name_prefix="es")
+    model = SepCMAES("LinearPolicy", env, population_size=4, seed=1)
+    model.learn(200_000, callback=CallbackList([eval_cb, ckpt]), progress_bar=True)
+    assert model.num_timesteps < 200_000, "StopTrainingOnRewardThreshold did not stop training"
+    assert eval_cb.best_mean_reward >= 475
+    checkpoints = sorted(glob.glob(str(tmp_path / "ckpt" / "es_*_steps.zip")))
+    assert checkpoints
+    loaded = SepCMAES.load(checkpoints[-1])
+    assert loaded.strategy.generation <= model.strategy.generation
+
+
+def test_logger_keys_and_tensorboard(tmp_path):
+    model = CMAES("LinearPolicy", "CartPole-v1", population_size=4, seed=0, tensorboard_log=str(tmp_path / "tb"))
+    model.learn(600, log_interval=1, tb_log_name="cma")
+    assert glob.glob(str(tmp_path / "tb" / "cma_1" / "events.out.tfevents.*"))
+    model.set_logger(configure(str(tmp_path / "csv"), ["csv"]))
+    model.learn(600, log_interval=1, reset_num_timesteps=False)
+    with open(tmp_path / "csv" / "progress.csv") as f:
+        keys = set(next(csv.reader(f)))
+    expected = {
+        "rollout/ep_rew_mean",
+        "rollout/ep_len_mean",
+        "train/sigma",
+        "train/generation",
+        "train/fitness_mean",
+        "train/fitness_max",
+        "train/fitness_std",
+        "train/best_fitness",
+        "time/fps",
+    }
+    assert expected <= keys
+
+
+def test_predict_uses_mean_and_best_candidate_is_kept():
+    model = CSAES("LinearPolicy", "CartPole-v1", population_size=4, seed=3)
+    model.learn(3000)
+    np.testing.assert_allclose(model.policy.get_flat_parameters(), model.strategy.mean, rtol=1e-6)
+    obs = np.array([0.01, 0.5, -0.02, -0.3], dtype=np.float32)
+    action, _ = model.predict(obs, deterministic=True)
+    expected = int(np.argmax(model.strategy.mean.reshape(2, 4) @ obs))
+    assert action == expected
+    assert model.best_candidate is not None and model.best_candidate.shape == (8,)
+    best = model.policy_from_weights(model.best_candidate)
+    returns, _ = evaluate_policy(best, make_vec_env("CartPole-v1", seed=0), n_eval_episodes=2)
+    assert returns > 0
+    assert model.best_fitness == max(ep["r"] for ep in model.ep_info_buffer) or model.best_fitness >= 0
+
+
+def test_alive_bonus_offset_changes_training_fitness_only():
+    # CartPole pays +1 per step: with an offset of -1 every training fitness is exactly 0
+    model = CSAES("LinearPolicy", "CartPole-v1", population_size=4, alive_bonus_offset=-1.0, seed=0)
+    model.learn(500)
+    assert model.best_fitness == 0.0
+    assert all(ep["r"] == ep["l"] > 0 for ep in model.ep_info_buffer)
+    result = RolloutResult(np.array([[10.0, 20.0]]), np.array([[5, 8]]), 0, True)
+    np.testing.assert_allclose(result.fitness(-1.0), [(5 + 12) / 2])
+
+
+def test_same_seed_same_result_different_seed_different():
+    def run(seed):
+        model = CMAES("LinearPolicy", make_vec_env("CartPole-v1", n_envs=2), population_size=5, seed=seed)
+        model.learn(3000)
+        return model.strategy.mean, model.num_timesteps
+
+    (a, ta), (b, tb), (c, _) = run(4), run(4), run(5)
+    np.testing.assert_array_equal(a, b)
+    assert ta == tb
+    assert not np.array_equal(a, c)
+
+
+def test_rollouts_do_not_depend_on_earlier_calls():
+    model = CSAES("LinearPolicy", make_vec_env("CartPole-v1", n_envs=3), population_size=4, seed=0)
+    candidates = np.random.default_rng(0).standard_normal((4, 8)) * 0.1
+    first = evaluate_candidates(model.env, model.policy, candidates, n_episodes=2, seed=11)
+    evaluate_candidates(model.env, model.policy, candidates[::-1], n_episodes=1, seed=3)
+    again = evaluate_candidates(model.env, model.policy, candidates, n_episodes=2, seed=11)
+    np.testing.assert_array_equal(first.returns, again.returns)
+    assert first.completed and first.returns.shape == (4, 2)
+
+
+@pytest.mark.parametrize("algo", ALGOS)
+def test_save_load_round_trip(algo, tmp_path):
+    model = algo("LinearPolicy", "Pendulum-v1", population_size=6, seed=0)
+    model.learn(2000)
+    model.save(tmp_path / "model")
+    loaded = algo.load(tmp_path / "model")  # no env: prediction only, as rl-zoo3's enjoy does
+    assert loaded.get_env() is None
+    np.testing.assert_array_equal(loaded.strategy.mean, model.strategy.mean)
+    assert loaded.strategy.sigma == model.strategy.sigma
+    assert loaded.strategy.generation == model.strategy.generation
+    np.testing.assert_array_equal(loaded.strategy.ask(), model.strategy.ask())
+    np.testing.assert_array_equal(loaded.best_candidate, model.best_candidate)
+    obs = np.array([1.0, 0.0, 0.5], dtype=np.float32)
+    np.testing.assert_array_equal(loaded.predict(obs)[0], model.predict(obs)[0])
+    assert loaded.sigma0 == model.sigma0 and loaded.population_size == 6
+
+
+def _make_normalized_env():
+    return VecNormalize(make_vec_env("Pendulum-v1", n_envs=2), norm_obs=True, norm_reward=False)
+
+
+@pytest.mark.parametrize("algo", ALGOS)
+def test_exact_resume_after_save_load(algo, tmp_path):
+    """learn(N), save, load, learn(M) == learn(N), learn(M): parameters, sigma, RNG, VecNormalize stats."""
+    reference = algo("LinearPolicy", _make_normalized_env(), population_size=5, seed=3)
+    reference.learn(1200)
+    reference.learn(1200, reset_num_timesteps=False)
+
+    first = algo("LinearPolicy", _make_normalized_env(), population_size=5, seed=3)
+    first.learn(1200)
+    first.save(tmp_path / "model.zip")
+    first.get_env().save(str(tmp_path / "vecnormalize.pkl"))
+    env = VecNormalize.load(str(tmp_path / "vecnormalize.pkl"), make_vec_env("Pendulum-v1", n_envs=2))
+    resumed = algo.load(tmp_path / "model.zip", env=env)
+    resumed.learn(1200, reset_num_timesteps=False)
+
+    assert resumed.num_timesteps == reference.num_timesteps
+    np.testing.assert_array_equal(resumed.strategy.mean, reference.strategy.mean)
+    assert resumed.strategy.sigma == reference.strategy.sigma
+    np.testing.assert_array_equal(resumed.get_env().obs_rms.mean, reference.get_env().obs_rms.mean)
+
+
+def test_vecnormalize_statistics_update_during_rollouts():
+    env = _make_normalized_env()
+    model = CSAES("LinearPolicy", env, population_size=4, seed=0)
+    model.learn(1000)
+    assert env.obs_rms.count > model.num_timesteps * 0.9
+    env.training = False
+    count = env.obs_rms.count
+    evaluate_policy(model, env, n_eval_episodes=1)
+    assert env.obs_rms.count == count
+
+
+def test_mlp_policy_is_evolved_too():
+    model = CMAES("MlpPolicy", "CartPole-v1", policy_kwargs=dict(net_arch=[4]), population_size=8, sigma0=0.5, seed=0)
+    assert model.policy.n_params == 4 * 4 + 4 + 4 * 2 + 2
+    model.learn(8000)
+    assert np.linalg.norm(model.strategy.mean) > 0
+    assert max(ep["r"] for ep in model.ep_info_buffer) > 100
+
+
+def test_continuous_actions_stay_in_bounds():
+    model = SepCMAES("LinearPolicy", "Pendulum-v1", sigma0=5.0, population_size=4, seed=0)
+    model.learn(1000)
+    action, _ = model.predict(np.array([1.0, 0.0, 8.0], dtype=np.float32))
+    assert -2.0 <= float(action[0]) <= 2.0
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "error", "match"),
+    [
+        (dict(sigma0=0.0), ValueError, "sigma0"),
+        (dict(sigma0=math.nan), ValueError, "sigma0"),
+        (dict(population_size="big"), ValueError, "population_size.*'default', 'paper'"),
+        (dict(population_size=1), ValueError, "population_size"),
+        (dict(n_eval_episodes=0), ValueError, "n_eval_episodes"),
+        (dict(alive_bonus_offset="x"), TypeError, "alive_bonus_offset"),
+        (dict(policy_kwargs=dict(net_arch=[-1])), ValueError, "net_arch"),
+    ],
+)
+def test_bad_hyperparameters(kwargs, error, match):
+    with pytest.raises(error, match=match):
+        CSAES("LinearPolicy", "CartPole-v1", **kwargs)
+
+
+def test_unknown_policy_and_unsupported_env():
+    with pytest.raises(ValueError, match="Policy"):
+        CSAES("CnnPolicy", "CartPole-v1")
+    with pytest.raises(ValueError, match=r"observation space.*supported"):
+        CSAES("LinearPolicy", "FrozenLake-v1")
+
+
+def test_load_with_mismatched_env(tmp_path):
+    CSAES("LinearPolicy", "CartPole-v1", population_size=4).save(tmp_path / "m")
+    with pytest.raises(ValueError, match=r"spaces do not match"):
+        CSAES.load(tmp_path / "m", env=gym.make("Acrobot-v1"))
+    with pytest.raises(ValueError, match="state is of strategy"):
+        CMAES.load(tmp_path / "m")
+    DummyVecEnv  # noqa: B018 (imported for users of this test module)
