@@ -255,7 +255,7 @@ def test_no_reset_in_normal_operation():
 def test_lazy_eigendecomposition_interval():
     n = 200
     es = CMAStrategy(n, 0.5, population_size=8, seed=0)
-    expected = max(1, math.floor(1 / (10 * n * (es.c_1 + es.c_mu))))
+    expected = max(1, math.ceil(1 / (10 * n * (es.c_1 + es.c_mu))))
     assert es.eigen_interval == expected > 1
     b_history = []
     for _ in range(2 * expected + 1):

@@ -5,11 +5,11 @@ Canonical (mu/mu_w, lambda)-CMA-ES of N. Hansen, "The CMA Evolution Strategy: A 
 
 At large n the eigendecomposition C = B D^2 B^T dominates the cost (O(n^3)). As the tutorial
 recommends (Appendix B.2, "strategy internal numerical effort"), B and D are recomputed only
-every max(1, floor(1 / (10 n (c_1 + c_mu)))) generations; in between the stale B, D are used for
-sampling and whitening, which is exact as long as the same B, D serve both. C is stored in its
-lower triangle only (Fortran order) so that the rank-mu update runs in place as one BLAS syrk, and
-the eigendecomposition (LAPACK syevr) works on a copy in a reused buffer: peak memory is three
-n x n float64 matrices (C, the work copy, the new B).
+every max(1, ceil(1 / (10 n (c_1 + c_mu)))) generations; in between the stale B, D serve both
+sampling and whitening, which keeps the two consistent. C is stored in its lower triangle only
+(Fortran order) so that the rank-one + rank-mu update runs in place as one BLAS syrk. Above
+``SMALL_N`` the eigendecomposition (LAPACK syevr, O(n) workspace) works on a copy in the old B's
+buffer: peak memory is three n x n float64 matrices (C, the work copy, the new B).
 """
 
 from __future__ import annotations
@@ -23,21 +23,31 @@ from scipy.linalg import blas
 
 from sb3_es.strategies.base import CovarianceAdaptation
 
+#: up to this n, C takes at most 32 MiB and numpy's faster (but workspace-hungry) eigh is used
+SMALL_N = 2048
+
 
 class CMAStrategy(CovarianceAdaptation):
     """CMA-ES with full covariance matrix adaptation (see :class:`EvolutionStrategy` for arguments)."""
 
+    C: NDArray[np.float64]
+    B: NDArray[np.float64]
+    D: NDArray[np.float64]
+
     def _init_shape(self) -> None:
         super()._init_shape()
-        # tutorial Appendix B.2: lazy update of B and D
-        self.eigen_interval = max(1, math.floor(1 / (10 * self.n * (self.c_1 + self.c_mu))))
+        # tutorial Appendix B.2: lazy update of B and D (rounded up: pycma also updates once more
+        # than 1 / (10 n (c_1 + c_mu)) generations have passed)
+        self.eigen_interval = max(1, math.ceil(1 / (10 * self.n * (self.c_1 + self.c_mu))))
 
     def _reset_covariance(self) -> None:
         n = self.n
         self.C = np.asfortranarray(np.eye(n))  # only the lower triangle is maintained
-        self.B = np.eye(n)
+        self.B = np.asfortranarray(np.eye(n))
         self.D = np.ones(n)
         self._eigen_generation = self._generation
+        self._broken = False
+        self._eigen_condition = 1.0
 
     @property
     def covariance(self) -> NDArray[np.float64]:
@@ -59,34 +69,32 @@ class CMAStrategy(CovarianceAdaptation):
             self._decompose()
 
     def _decompose(self) -> None:
-        """B, D from C = B D^2 B^T; leaves D/B unchanged (and flags C broken) if C is not finite."""
+        """B, D from C = B D^2 B^T (lower triangle of C); flags C broken if that fails."""
         self._eigen_generation = self._generation + 1
-        work = self.B if self.B.flags.f_contiguous and self.B.shape == self.C.shape else np.empty_like(self.C)
-        work[...] = self.C  # reuse the old B buffer as the work copy: no extra n x n allocation
-        if not np.all(np.isfinite(np.diag(work))):
+        if not np.all(np.isfinite(np.diag(self.C))):
             self._broken = True
             return
         try:
-            eigenvalues, vectors = scipy.linalg.eigh(work, lower=True, overwrite_a=True, check_finite=False, driver="evr")
+            if self.n <= SMALL_N:
+                eigenvalues, vectors = np.linalg.eigh(self.C, UPLO="L")
+            else:
+                work = self.B  # syevr destroys its input: reuse the old B's buffer for the copy
+                work[...] = self.C
+                eigenvalues, vectors = scipy.linalg.eigh(work, lower=True, overwrite_a=True, check_finite=False, driver="evr")
+                del work
         except (np.linalg.LinAlgError, ValueError):
             self._broken = True
             return
-        del work
         self._broken = not (np.all(np.isfinite(eigenvalues)) and eigenvalues[0] > 0)
-        self.B = np.asfortranarray(vectors)
+        self.B = vectors if vectors.flags.f_contiguous else np.asfortranarray(vectors)
         self.D = np.sqrt(np.maximum(eigenvalues, 0.0))
         self._eigen_condition = float(eigenvalues[-1] / eigenvalues[0]) if not self._broken else math.inf
 
     def _shape_condition(self) -> float:
-        if getattr(self, "_broken", False):
+        if self._broken:
             return math.inf
         diag = np.diag(self.C)
         if not np.all(np.isfinite(diag)) or diag.min() <= 0:
             return math.inf
         # between decompositions the diagonal ratio is a cheap lower bound of the condition number
-        return max(float(diag.max() / diag.min()), getattr(self, "_eigen_condition", 1.0))
-
-    def _reset_shape(self) -> None:
-        super()._reset_shape()
-        self._broken = False
-        self._eigen_condition = 1.0
+        return max(float(diag.max() / diag.min()), self._eigen_condition)

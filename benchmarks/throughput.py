@@ -1,0 +1,95 @@
+"""Training throughput: sb3-es vs raw DummyVecEnv stepping vs sb3-contrib ARS, in one run.
+
+    python benchmarks/throughput.py [--seconds 8] [--envs CartPole-v1 Swimmer-v4 HalfCheetah-v4]
+
+For every env it prints steps/s of (1) raw stepping of a DummyVecEnv with the same ``n_envs``
+and constant actions, (2) CSAES / SepCMAES / CMAES ``learn`` on that VecEnv, (3) sb3-contrib
+ARS ``learn`` (its default single-env evaluation), and the ratios. Targets (issue "Core"):
+training >= 0.8x raw on each env, >= 5x ARS on CartPole and >= 2x ARS on HalfCheetah.
+The machine is shared: compare ratios within one run, not absolute figures across runs.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+import warnings
+
+import numpy as np
+from stable_baselines3.common.env_util import make_vec_env
+
+from sb3_es import CMAES, CSAES, SepCMAES
+
+warnings.filterwarnings("ignore")
+
+#: env id -> (n_envs, population_size, sigma0) used for both raw stepping and training
+SETTINGS = {
+    "CartPole-v1": (8, 16, 0.1),
+    "Swimmer-v4": (8, 16, 0.1),
+    "HalfCheetah-v4": (8, 16, 0.05),
+}
+
+
+def raw_steps_per_second(env_id: str, n_envs: int, seconds: float) -> float:
+    env = make_vec_env(env_id, n_envs=n_envs, seed=0)
+    action = np.stack([env.action_space.sample() * 0 for _ in range(n_envs)])
+    env.reset()
+    steps, start = 0, time.perf_counter()
+    while time.perf_counter() - start < seconds:
+        for _ in range(100):
+            env.step(action)
+        steps += 100 * n_envs
+    return steps / (time.perf_counter() - start)
+
+
+def learn_steps_per_second(make_model, seconds: float) -> float:
+    """Train in chunks until ``seconds`` have passed; steps/s over the whole time (setup excluded)."""
+    model = make_model()
+    model.learn(2000)  # warm-up (imports, first allocations)
+    start, steps_at_start = time.perf_counter(), model.num_timesteps
+    while time.perf_counter() - start < seconds:
+        model.learn(5000, reset_num_timesteps=False)
+    return (model.num_timesteps - steps_at_start) / (time.perf_counter() - start)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--seconds", type=float, default=8.0, help="measuring time per entry")
+    parser.add_argument("--envs", nargs="+", default=list(SETTINGS))
+    parser.add_argument("--algos", nargs="+", default=["csa_es", "sep_cma_es", "cma_es"])
+    args = parser.parse_args()
+    algos = {"csa_es": CSAES, "sep_cma_es": SepCMAES, "cma_es": CMAES}
+    try:
+        from sb3_contrib import ARS
+    except ImportError:  # pragma: no cover
+        ARS = None
+
+    print(f"{'env':<16}{'n_envs':>7}{'raw':>10}  " + "".join(f"{a:>12}" for a in args.algos) + f"{'ARS':>10}")
+    rows = []
+    for env_id in args.envs:
+        n_envs, pop, sigma0 = SETTINGS.get(env_id, (8, 16, 0.1))
+        raw = raw_steps_per_second(env_id, n_envs, args.seconds)
+        es = {}
+        for name in args.algos:
+            cls = algos[name]
+            es[name] = learn_steps_per_second(
+                lambda cls=cls, env_id=env_id, n_envs=n_envs, sigma0=sigma0, pop=pop: cls(
+                    "LinearPolicy", make_vec_env(env_id, n_envs=n_envs, seed=0), sigma0=sigma0, population_size=pop, seed=0
+                ),
+                args.seconds,
+            )
+        ars = (
+            learn_steps_per_second(lambda env_id=env_id: ARS("LinearPolicy", env_id, seed=0, verbose=0), args.seconds)
+            if ARS is not None
+            else float("nan")
+        )
+        rows.append((env_id, n_envs, raw, es, ars))
+        print(f"{env_id:<16}{n_envs:>7}{raw:>10.0f}  " + "".join(f"{es[a]:>12.0f}" for a in args.algos) + f"{ars:>10.0f}")
+    print("\nratios (training / raw, training / ARS):")
+    for env_id, _, raw, es, ars in rows:
+        cells = "  ".join(f"{a}: {es[a] / raw:.2f}x raw, {es[a] / ars:.1f}x ARS" for a in args.algos)
+        print(f"  {env_id:<16}{cells}")
+
+
+if __name__ == "__main__":
+    main()
