@@ -6,9 +6,9 @@ Canonical (mu/mu_w, lambda)-CMA-ES of N. Hansen, "The CMA Evolution Strategy: A 
 At large n the eigendecomposition C = B D^2 B^T dominates the cost (O(n^3)). As the tutorial
 recommends (Appendix B.2, "strategy internal numerical effort"), B and D are recomputed only
 every max(1, ceil(1 / (10 n (c_1 + c_mu)))) generations; in between the stale B, D serve both
-sampling and whitening, which keeps the two consistent. C is stored in its lower triangle only
-(Fortran order) so that the rank-one + rank-mu update runs in place as one BLAS syrk. Above
-``SMALL_N`` the eigendecomposition (LAPACK syevr, O(n) workspace) works on a copy in the old B's
+sampling and whitening, which keeps the two consistent. Above ``SMALL_N``, C is stored in its lower
+triangle only (Fortran order) so that the rank-one + rank-mu update runs in place as one BLAS
+syrk, and the eigendecomposition (LAPACK syevr, O(n) workspace) works on a copy in the old B's
 buffer: peak memory is three n x n float64 matrices (C, the work copy, the new B).
 """
 
@@ -42,7 +42,7 @@ class CMAStrategy(CovarianceAdaptation):
 
     def _reset_covariance(self) -> None:
         n = self.n
-        self.C = np.asfortranarray(np.eye(n))  # only the lower triangle is maintained
+        self.C = np.asfortranarray(np.eye(n))  # above SMALL_N only the lower triangle is maintained
         self.B = np.asfortranarray(np.eye(n))
         self.D = np.ones(n)
         self._eigen_generation = self._generation
@@ -62,9 +62,15 @@ class CMAStrategy(CovarianceAdaptation):
         return self.B @ ((self.B.T @ y) / self.D)  # C^{-1/2} y = B D^{-1} B^T y
 
     def _update_covariance(self, decay: float, vectors: NDArray[np.float64], coefficients: NDArray[np.float64]) -> None:
-        # lower(C) <- decay * C + V^T diag(coefficients) V, as one in-place syrk on the Fortran array
-        a = np.asfortranarray(vectors * np.sqrt(coefficients)[:, None])
-        self.C = blas.dsyrk(1.0, a, beta=decay, c=self.C, trans=1, lower=1, overwrite_c=1)
+        a = vectors * np.sqrt(coefficients)[:, None]
+        if self.n <= SMALL_N:
+            # C <- decay * C + V^T diag(coefficients) V with numpy's BLAS only (mixing numpy's and
+            # scipy's OpenBLAS thread pools makes both spin against each other on small matrices)
+            self.C *= decay
+            self.C += a.T @ a
+        else:
+            # lower(C) <- the same, as one in-place syrk on the Fortran array: no n x n temporary
+            self.C = blas.dsyrk(1.0, np.asfortranarray(a), beta=decay, c=self.C, trans=1, lower=1, overwrite_c=1)
         if self._generation + 1 - self._eigen_generation >= self.eigen_interval:
             self._decompose()
 
