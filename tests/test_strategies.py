@@ -283,22 +283,19 @@ def test_samples_have_the_requested_distribution():
     np.testing.assert_allclose(x.std(axis=0), 2.0, rtol=0.02)
 
 
-def test_large_n_code_path_matches_small_n_path(monkeypatch):
-    """Above SMALL_N, C lives in its lower triangle (syrk) and syevr decomposes it: same results."""
+def test_large_n_code_path(monkeypatch):
+    """Above SMALL_N, C lives in its lower triangle (syrk) and syevr decomposes it.
+
+    Eigenvector signs differ between LAPACK drivers, so trajectories differ from the small-n path;
+    what must hold is a consistent decomposition and the same convergence.
+    """
     import sb3_es.strategies.cma as cma_module
 
-    def run(generations):
-        es = CMAStrategy(N, 0.5, mean0=np.full(N, 0.5), seed=0)
-        for _ in range(generations):
-            x = es.ask()
-            es.tell(x, rotated_ellipsoid(x))
-        return es
-
-    small = run(30)
     monkeypatch.setattr(cma_module, "SMALL_N", 0)
-    large = run(30)
-    np.testing.assert_allclose(large.covariance, small.covariance, rtol=1e-6, atol=1e-12)
-    np.testing.assert_allclose(large.mean, small.mean, rtol=1e-6)
-    assert np.all(np.triu(large.C, 1) == 0)  # only the lower triangle was written
-    best, evals = minimize(CMAStrategy(N, 0.5, mean0=np.full(N, 0.5), seed=0), rotated_ellipsoid, 12_000)
+    es = CMAStrategy(N, 0.5, mean0=np.full(N, 0.5), seed=0)
+    best, evals = minimize(es, rotated_ellipsoid, 12_000)
     assert best < 1e-8, f"large-n path: f={best:.3g} after {evals} evaluations"
+    assert np.all(np.triu(es.C, 1) == 0)  # only the lower triangle was written
+    assert es.C.flags.f_contiguous and es.B.flags.f_contiguous
+    es._decompose()
+    np.testing.assert_allclose(es.B @ np.diag(es.D**2) @ es.B.T, es.covariance, rtol=1e-7, atol=1e-20)
