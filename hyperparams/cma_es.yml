@@ -1,0 +1,321 @@
+# sb3-es: CMA-ES hyperparameters for rl-zoo3 (zoo key "cma_es").
+# Mirrors the paper's appendix (seeds/000_a690d1aa2f9d9c1f.txt): budgets from Table "stats" and the
+# "Experimental Setup" section, sigma0 and lambda from Table "hyper" (the values its runs used, see
+# DESIGN.md: lambda_def = min(128, max(32, n/2)), lambda_cma = 4 + 3 ln n), parameter counts from
+# Table "weights". All ES runs normalize observations with running statistics (VecNormalize, obs only),
+# start at m0 = 0 and use the linear policy without bias. The three ES share the same settings.
+
+# Classic control. Table stats: 5e5 steps; Table hyper: sigma0 0.1, lambda 4; 4 x 2 = 8 weights
+CartPole-v1:
+  n_timesteps: !!float 500000.0
+  policy: 'LinearPolicy'
+  sigma0: 0.1
+  population_size: 4
+  n_envs: 4
+  normalize: "dict(norm_obs=True, norm_reward=False)"
+
+# Table stats: 5e5; Table hyper: sigma0 0.05, lambda 4; 6 x 3 = 18 weights
+Acrobot-v1:
+  n_timesteps: !!float 500000.0
+  policy: 'LinearPolicy'
+  sigma0: 0.05
+  population_size: 4
+  n_envs: 4
+  normalize: "dict(norm_obs=True, norm_reward=False)"
+
+# Table stats: 5e5; Table hyper: sigma0 0.1, lambda_def = 32; 3 x 1 = 3 weights
+Pendulum-v1:
+  n_timesteps: !!float 500000.0
+  policy: 'LinearPolicy'
+  sigma0: 0.1
+  population_size: 32
+  n_envs: 8
+  normalize: "dict(norm_obs=True, norm_reward=False)"
+
+# Box2D. The paper's LunarLander-v2 no longer exists in gymnasium 1.x; v3 has the same dynamics
+# and reward with bug fixes. Table stats: 5e5; Table hyper: sigma0 0.1, lambda_def = 32; 8 x 4 = 32 weights
+LunarLander-v3:
+  n_timesteps: !!float 500000.0
+  policy: 'LinearPolicy'
+  sigma0: 0.1
+  population_size: 32
+  n_envs: 8
+  normalize: "dict(norm_obs=True, norm_reward=False)"
+
+# Table stats: 2e6; Table hyper: sigma0 0.1, lambda_def = 48; 24 x 4 = 96 weights.
+# (No training-reward clipping: the paper does not state one.)
+BipedalWalker-v3:
+  n_timesteps: !!float 2000000.0
+  policy: 'LinearPolicy'
+  sigma0: 0.1
+  population_size: 48
+  n_envs: 8
+  normalize: "dict(norm_obs=True, norm_reward=False)"
+
+# MuJoCo. Table stats: 5e5; Table hyper: sigma0 0.1, lambda 4; 8 x 2 = 16 weights
+Swimmer-v4:
+  n_timesteps: !!float 500000.0
+  policy: 'LinearPolicy'
+  sigma0: 0.1
+  population_size: 4
+  n_envs: 4
+  normalize: "dict(norm_obs=True, norm_reward=False)"
+
+# MuJoCo. Table stats: 5e5; Table hyper: sigma0 0.1, lambda 4; 8 x 2 = 16 weights
+# (the -v5 id: same settings as the paper's -v4)
+Swimmer-v5:
+  n_timesteps: !!float 500000.0
+  policy: 'LinearPolicy'
+  sigma0: 0.1
+  population_size: 4
+  n_envs: 4
+  normalize: "dict(norm_obs=True, norm_reward=False)"
+
+# Table stats: 1e6; Table hyper: sigma0 0.05, lambda_def = 32; 11 x 3 = 33 weights;
+# healthy bonus (1 per step) removed from the training fitness, as in ARS (Mania et al. 2018)
+Hopper-v4:
+  n_timesteps: !!float 1000000.0
+  policy: 'LinearPolicy'
+  sigma0: 0.05
+  population_size: 32
+  n_envs: 8
+  normalize: "dict(norm_obs=True, norm_reward=False)"
+  alive_bonus_offset: -1.0
+
+# Table stats: 1e6; Table hyper: sigma0 0.05, lambda_def = 32; 11 x 3 = 33 weights;
+# healthy bonus (1 per step) removed from the training fitness, as in ARS (Mania et al. 2018)
+# (the -v5 id: same settings as the paper's -v4)
+Hopper-v5:
+  n_timesteps: !!float 1000000.0
+  policy: 'LinearPolicy'
+  sigma0: 0.05
+  population_size: 32
+  n_envs: 8
+  normalize: "dict(norm_obs=True, norm_reward=False)"
+  alive_bonus_offset: -1.0
+
+# Table stats: 3e6; Table hyper: sigma0 0.05, lambda_cma = 18; 17 x 6 = 102 weights
+HalfCheetah-v4:
+  n_timesteps: !!float 3000000.0
+  policy: 'LinearPolicy'
+  sigma0: 0.05
+  population_size: 18
+  n_envs: 6
+  normalize: "dict(norm_obs=True, norm_reward=False)"
+
+# Table stats: 3e6; Table hyper: sigma0 0.05, lambda_cma = 18; 17 x 6 = 102 weights
+# (the -v5 id: same settings as the paper's -v4)
+HalfCheetah-v5:
+  n_timesteps: !!float 3000000.0
+  policy: 'LinearPolicy'
+  sigma0: 0.05
+  population_size: 18
+  n_envs: 6
+  normalize: "dict(norm_obs=True, norm_reward=False)"
+
+# Table stats: 2e6; Table hyper: sigma0 0.05, lambda_def = 52; 17 x 6 = 102 weights; healthy bonus 1 removed
+Walker2d-v4:
+  n_timesteps: !!float 2000000.0
+  policy: 'LinearPolicy'
+  sigma0: 0.05
+  population_size: 52
+  n_envs: 8
+  normalize: "dict(norm_obs=True, norm_reward=False)"
+  alive_bonus_offset: -1.0
+
+# Table stats: 2e6; Table hyper: sigma0 0.05, lambda_def = 52; 17 x 6 = 102 weights; healthy bonus 1 removed
+# (the -v5 id: same settings as the paper's -v4)
+Walker2d-v5:
+  n_timesteps: !!float 2000000.0
+  policy: 'LinearPolicy'
+  sigma0: 0.05
+  population_size: 52
+  n_envs: 8
+  normalize: "dict(norm_obs=True, norm_reward=False)"
+  alive_bonus_offset: -1.0
+
+# Table stats: 1e7; Table hyper: sigma0 0.05, lambda_def = 108; 27 x 8 = 216 weights; healthy bonus 1 removed
+Ant-v4:
+  n_timesteps: !!float 10000000.0
+  policy: 'LinearPolicy'
+  sigma0: 0.05
+  population_size: 108
+  n_envs: 8
+  normalize: "dict(norm_obs=True, norm_reward=False)"
+  alive_bonus_offset: -1.0
+
+# Table stats: 1e7; Table hyper: sigma0 0.05, lambda_def = 108; 27 x 8 = 216 weights; healthy bonus 1 removed
+# (the -v5 id: same settings as the paper's -v4)
+Ant-v5:
+  n_timesteps: !!float 10000000.0
+  policy: 'LinearPolicy'
+  sigma0: 0.05
+  population_size: 108
+  n_envs: 8
+  normalize: "dict(norm_obs=True, norm_reward=False)"
+  alive_bonus_offset: -1.0
+
+# Table stats: 1e7; Table hyper: sigma0 0.01, lambda_def = 128; 376 x 17 = 6392 weights; healthy bonus 5 removed
+Humanoid-v4:
+  n_timesteps: !!float 10000000.0
+  policy: 'LinearPolicy'
+  sigma0: 0.01
+  population_size: 128
+  n_envs: 8
+  normalize: "dict(norm_obs=True, norm_reward=False)"
+  alive_bonus_offset: -5.0
+
+# Table stats: 1e7; Table hyper: sigma0 0.01, lambda_def = 128; 376 x 17 = 6392 weights; healthy bonus 5 removed
+# (the -v5 id: same settings as the paper's -v4)
+Humanoid-v5:
+  n_timesteps: !!float 10000000.0
+  policy: 'LinearPolicy'
+  sigma0: 0.01
+  population_size: 128
+  n_envs: 8
+  normalize: "dict(norm_obs=True, norm_reward=False)"
+  alive_bonus_offset: -5.0
+
+# Atari from RAM (Table atari). 128 RAM bytes scaled to [-1, 1], frameskip 4, no sticky actions;
+# sigma0 1.0, lambda_def = 128 (n = 128 x n_actions >= 512). The paper trained for 20,000 episodes;
+# as a step budget we use the 2e7 steps it gave DQN
+ALE/Atlantis-v5:
+  n_timesteps: !!float 20000000.0
+  policy: 'LinearPolicy'
+  sigma0: 1.0
+  population_size: 128
+  n_envs: 8
+  normalize: "dict(norm_obs=True, norm_reward=False)"
+  env_kwargs:
+    obs_type: 'ram'
+    frameskip: 4
+    repeat_action_probability: 0.0
+  env_wrapper: sb3_es.wrappers.RamScaleWrapper
+
+# Atari from RAM (Table atari). 128 RAM bytes scaled to [-1, 1], frameskip 4, no sticky actions;
+# sigma0 1.0, lambda_def = 128 (n = 128 x n_actions >= 512). The paper trained for 20,000 episodes;
+# as a step budget we use the 2e7 steps it gave DQN
+ALE/BeamRider-v5:
+  n_timesteps: !!float 20000000.0
+  policy: 'LinearPolicy'
+  sigma0: 1.0
+  population_size: 128
+  n_envs: 8
+  normalize: "dict(norm_obs=True, norm_reward=False)"
+  env_kwargs:
+    obs_type: 'ram'
+    frameskip: 4
+    repeat_action_probability: 0.0
+  env_wrapper: sb3_es.wrappers.RamScaleWrapper
+
+# Atari from RAM (Table atari). 128 RAM bytes scaled to [-1, 1], frameskip 4, no sticky actions;
+# sigma0 1.0, lambda_def = 128 (n = 128 x n_actions >= 512). The paper trained for 20,000 episodes;
+# as a step budget we use the 2e7 steps it gave DQN
+ALE/Boxing-v5:
+  n_timesteps: !!float 20000000.0
+  policy: 'LinearPolicy'
+  sigma0: 1.0
+  population_size: 128
+  n_envs: 8
+  normalize: "dict(norm_obs=True, norm_reward=False)"
+  env_kwargs:
+    obs_type: 'ram'
+    frameskip: 4
+    repeat_action_probability: 0.0
+  env_wrapper: sb3_es.wrappers.RamScaleWrapper
+
+# Atari from RAM (Table atari). 128 RAM bytes scaled to [-1, 1], frameskip 4, no sticky actions;
+# sigma0 1.0, lambda_def = 128 (n = 128 x n_actions >= 512). The paper trained for 20,000 episodes;
+# as a step budget we use the 2e7 steps it gave DQN
+ALE/CrazyClimber-v5:
+  n_timesteps: !!float 20000000.0
+  policy: 'LinearPolicy'
+  sigma0: 1.0
+  population_size: 128
+  n_envs: 8
+  normalize: "dict(norm_obs=True, norm_reward=False)"
+  env_kwargs:
+    obs_type: 'ram'
+    frameskip: 4
+    repeat_action_probability: 0.0
+  env_wrapper: sb3_es.wrappers.RamScaleWrapper
+
+# Atari from RAM (Table atari). 128 RAM bytes scaled to [-1, 1], frameskip 4, no sticky actions;
+# sigma0 1.0, lambda_def = 128 (n = 128 x n_actions >= 512). The paper trained for 20,000 episodes;
+# as a step budget we use the 2e7 steps it gave DQN
+ALE/Enduro-v5:
+  n_timesteps: !!float 20000000.0
+  policy: 'LinearPolicy'
+  sigma0: 1.0
+  population_size: 128
+  n_envs: 8
+  normalize: "dict(norm_obs=True, norm_reward=False)"
+  env_kwargs:
+    obs_type: 'ram'
+    frameskip: 4
+    repeat_action_probability: 0.0
+  env_wrapper: sb3_es.wrappers.RamScaleWrapper
+
+# Atari from RAM (Table atari). 128 RAM bytes scaled to [-1, 1], frameskip 4, no sticky actions;
+# sigma0 1.0, lambda_def = 128 (n = 128 x n_actions >= 512). The paper trained for 20,000 episodes;
+# as a step budget we use the 2e7 steps it gave DQN
+ALE/Pong-v5:
+  n_timesteps: !!float 20000000.0
+  policy: 'LinearPolicy'
+  sigma0: 1.0
+  population_size: 128
+  n_envs: 8
+  normalize: "dict(norm_obs=True, norm_reward=False)"
+  env_kwargs:
+    obs_type: 'ram'
+    frameskip: 4
+    repeat_action_probability: 0.0
+  env_wrapper: sb3_es.wrappers.RamScaleWrapper
+
+# Atari from RAM (Table atari). 128 RAM bytes scaled to [-1, 1], frameskip 4, no sticky actions;
+# sigma0 1.0, lambda_def = 128 (n = 128 x n_actions >= 512). The paper trained for 20,000 episodes;
+# as a step budget we use the 2e7 steps it gave DQN
+ALE/Qbert-v5:
+  n_timesteps: !!float 20000000.0
+  policy: 'LinearPolicy'
+  sigma0: 1.0
+  population_size: 128
+  n_envs: 8
+  normalize: "dict(norm_obs=True, norm_reward=False)"
+  env_kwargs:
+    obs_type: 'ram'
+    frameskip: 4
+    repeat_action_probability: 0.0
+  env_wrapper: sb3_es.wrappers.RamScaleWrapper
+
+# Atari from RAM (Table atari). 128 RAM bytes scaled to [-1, 1], frameskip 4, no sticky actions;
+# sigma0 1.0, lambda_def = 128 (n = 128 x n_actions >= 512). The paper trained for 20,000 episodes;
+# as a step budget we use the 2e7 steps it gave DQN
+ALE/Seaquest-v5:
+  n_timesteps: !!float 20000000.0
+  policy: 'LinearPolicy'
+  sigma0: 1.0
+  population_size: 128
+  n_envs: 8
+  normalize: "dict(norm_obs=True, norm_reward=False)"
+  env_kwargs:
+    obs_type: 'ram'
+    frameskip: 4
+    repeat_action_probability: 0.0
+  env_wrapper: sb3_es.wrappers.RamScaleWrapper
+
+# Atari from RAM (Table atari). 128 RAM bytes scaled to [-1, 1], frameskip 4, no sticky actions;
+# sigma0 1.0, lambda_def = 128 (n = 128 x n_actions >= 512). The paper trained for 20,000 episodes;
+# as a step budget we use the 2e7 steps it gave DQN
+ALE/SpaceInvaders-v5:
+  n_timesteps: !!float 20000000.0
+  policy: 'LinearPolicy'
+  sigma0: 1.0
+  population_size: 128
+  n_envs: 8
+  normalize: "dict(norm_obs=True, norm_reward=False)"
+  env_kwargs:
+    obs_type: 'ram'
+    frameskip: 4
+    repeat_action_probability: 0.0
+  env_wrapper: sb3_es.wrappers.RamScaleWrapper
