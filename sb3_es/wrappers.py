@@ -18,8 +18,11 @@ class RamScaleWrapper(gym.ObservationWrapper):
     def __init__(self, env: gym.Env) -> None:
         super().__init__(env)
         space = env.observation_space
-        if not (isinstance(space, spaces.Box) and space.dtype == np.uint8):
-            raise ValueError(f"RamScaleWrapper needs a uint8 Box observation space (Atari RAM), got {space!r}")
+        if not (isinstance(space, spaces.Box) and space.dtype == np.uint8 and space.shape == (128,)):
+            raise ValueError(
+                f"RamScaleWrapper needs the Atari RAM observation space Box(0, 255, (128,), uint8) "
+                f"(make the env with obs_type='ram'), got {space!r}"
+            )
         self.observation_space = spaces.Box(-1.0, 1.0, space.shape, np.float32)
 
     def observation(self, observation: np.ndarray) -> np.ndarray:

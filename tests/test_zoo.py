@@ -1,0 +1,207 @@
+"""rl-zoo3 plugin: the real CLIs in subprocesses, the startup hook, and our YAML files."""
+
+import inspect
+import os
+import re
+import subprocess
+import sys
+from pathlib import Path
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import yaml
+
+pytest.importorskip("rl_zoo3")
+
+from sb3_es import zoo
+from sb3_es.strategies import resolve_population_size
+
+ALGOS = list(zoo.ZOO_ALGOS)
+HYPERPARAMS = Path(zoo.hyperparams_dir())
+#: keys the zoo consumes itself (rl_zoo3.exp_manager._preprocess_hyperparams and create_envs)
+ZOO_KEYS = {"n_timesteps", "policy", "n_envs", "normalize", "env_wrapper", "env_kwargs", "frame_stack", "callback"}
+
+
+def run(args, cwd, timeout=600, check=True):
+    env = dict(os.environ, MPLBACKEND="Agg", PYTHONWARNINGS="ignore")
+    proc = subprocess.run([sys.executable, *args], cwd=cwd, env=env, capture_output=True, text=True, timeout=timeout)
+    if check and proc.returncode != 0:
+        raise AssertionError(f"{args} failed ({proc.returncode}):\n{proc.stdout[-3000:]}\n{proc.stderr[-3000:]}")
+    return proc
+
+
+@pytest.fixture(scope="module")
+def trained(tmp_path_factory):
+    """Train each ES on CartPole-v1 through ``python -m rl_zoo3.train`` with the flags users pass."""
+    folder = tmp_path_factory.mktemp("zoo")
+    for algo in ALGOS:
+        run(
+            ["-m", "rl_zoo3.train", "--algo", algo, "--env", "CartPole-v1", "-n", "3000", "--eval-freq", "1000",
+             "--eval-episodes", "3", "--save-freq", "1000", "--seed", "3", "-tb", "tb", "-P", "--vec-env", "dummy",
+             "-params", "sigma0:0.2"],
+            cwd=folder,
+        )  # fmt: skip
+    return folder
+
+
+@pytest.mark.parametrize("algo", ALGOS)
+def test_train_writes_what_the_zoo_writes(trained, algo):
+    run_dir = trained / "logs" / algo / "CartPole-v1_1"
+    assert (run_dir / "CartPole-v1.zip").is_file()
+    assert (run_dir / "best_model.zip").is_file()
+    assert list(run_dir.glob("rl_model_*_steps.zip"))
+    evaluations = np.load(run_dir / "evaluations.npz")
+    assert len(evaluations["timesteps"]) >= 2 and evaluations["results"].shape[1] == 3
+    assert (run_dir / "CartPole-v1" / "vecnormalize.pkl").is_file()
+    config = dict(yaml.load((run_dir / "CartPole-v1" / "config.yml").read_text(), Loader=yaml.UnsafeLoader))
+    assert config["sigma0"] == 0.2 and config["population_size"] == 4 and config["policy"] == "LinearPolicy"
+    assert list((trained / "tb" / "CartPole-v1").glob(f"{algo.upper()}_*")) or list((trained / "tb").rglob("events.*"))
+    model = zoo.ZOO_ALGOS[algo].load(run_dir / "CartPole-v1.zip")
+    assert model.sigma0 == 0.2 and model.strategy.generation > 0
+
+
+@pytest.mark.parametrize("algo", ALGOS)
+def test_enjoy_loads_and_plays(trained, algo):
+    out = run(["-m", "rl_zoo3.enjoy", "--algo", algo, "--env", "CartPole-v1", "-f", "logs", "-n", "300", "--no-render"],
+              cwd=trained).stdout  # fmt: skip
+    assert "Mean reward" in out or "Atari Episode Score" in out or "Episode Reward" in out
+    run(["-m", "rl_zoo3.enjoy", "--algo", algo, "--env", "CartPole-v1", "-f", "logs", "-n", "100", "--no-render",
+         "--load-best"], cwd=trained)  # fmt: skip
+
+
+def test_continue_training_resumes_the_strategy(trained):
+    source = trained / "logs" / "csa_es" / "CartPole-v1_1" / "CartPole-v1.zip"
+    before = zoo.ZOO_ALGOS["csa_es"].load(source)
+    run(["-m", "rl_zoo3.train", "--algo", "csa_es", "--env", "CartPole-v1", "-n", "1000", "-i", str(source), "-f", "cont"],
+        cwd=trained)  # fmt: skip
+    after = zoo.ZOO_ALGOS["csa_es"].load(trained / "cont" / "csa_es" / "CartPole-v1_1" / "CartPole-v1.zip")
+    assert after.strategy.generation > before.strategy.generation  # continued, not restarted at generation 0
+    assert after.best_fitness >= before.best_fitness
+
+
+def test_plots_over_our_logs(trained):
+    run(["-m", "rl_zoo3.plots.all_plots", "-a", *ALGOS, "-e", "CartPole-v1", "-f", "logs/", "-o", "all", "--no-display"],
+        cwd=trained)  # fmt: skip
+    assert (trained / "all.pkl").is_file()
+    run(["-m", "rl_zoo3.plots.plot_train", "-a", "csa_es", "-e", "CartPole-v1", "-f", "logs/"], cwd=trained)
+
+
+def test_zoo_benchmark_without_hub(trained):
+    (trained / "bench").mkdir(exist_ok=True)
+    run(["-m", "rl_zoo3.benchmark", "--no-hub", "--log-dir", "logs", "--benchmark-dir", "bench", "-n", "300"],
+        cwd=trained)  # fmt: skip
+    table = (trained / "bench" / "benchmark.md").read_text()
+    for algo in ALGOS:
+        assert re.search(rf"\|{algo}\s*\|CartPole-v1\s*\|", table), table
+
+
+def test_optimize_samples_sigma0_and_population_size(tmp_path):
+    out = run(["-m", "rl_zoo3.train", "--algo", "sep_cma_es", "--env", "CartPole-v1", "-n", "3000", "-optimize",
+               "--n-trials", "3", "--sampler", "random", "--pruner", "none", "--n-evaluations", "2", "--seed", "5"],
+              cwd=tmp_path).stderr  # fmt: skip
+    trials = re.findall(r"Trial \d+ finished with value: ([-\d.]+) and parameters: (\{.*?\})", out)
+    assert len(trials) == 3, out[-2000:]
+    params = [eval(p) for _, p in trials]
+    assert all(set(p) == {"sigma0", "population_size"} for p in params)
+    assert len({p["sigma0"] for p in params}) == 3
+
+
+def test_explicit_registration_entry_point(tmp_path):
+    run(["-m", "sb3_es.train", "--algo", "cma_es", "--env", "CartPole-v1", "-n", "500"], cwd=tmp_path)
+    assert (tmp_path / "logs" / "cma_es" / "CartPole-v1_1" / "CartPole-v1.zip").is_file()
+
+
+def test_conf_flag_still_overrides(tmp_path):
+    conf = tmp_path / "mine.yml"
+    conf.write_text("CartPole-v1:\n  n_timesteps: 400\n  policy: 'LinearPolicy'\n  sigma0: 0.7\n  population_size: 6\n")
+    out = run(["-m", "rl_zoo3.train", "--algo", "csa_es", "--env", "CartPole-v1", "-conf", str(conf)], cwd=tmp_path).stdout
+    assert f"Loading hyperparameters from: {conf}" in out
+    model = zoo.ZOO_ALGOS["csa_es"].load(tmp_path / "logs" / "csa_es" / "CartPole-v1_1" / "CartPole-v1.zip")
+    assert model.sigma0 == 0.7 and model.strategy.population_size == 6
+
+
+def test_atari_ram_is_not_wrapped_for_pixels(tmp_path):
+    pytest.importorskip("ale_py")
+    # --env-kwargs replaces the YAML's env_kwargs as a whole (rl-zoo3 behaviour), so repeat the RAM settings
+    env_kwargs = ["obs_type:'ram'", "frameskip:4", "repeat_action_probability:0.0", "max_num_frames_per_episode:200"]
+    run(["-m", "rl_zoo3.train", "--algo", "csa_es", "--env", "ALE/Pong-v5", "-n", "200", "--env-kwargs", *env_kwargs,
+         "-params", "population_size:2", "n_envs:1"], cwd=tmp_path)  # fmt: skip
+    model = zoo.ZOO_ALGOS["csa_es"].load(tmp_path / "logs" / "csa_es" / "ALE-Pong-v5_1" / "ALE-Pong-v5.zip")
+    assert model.observation_space == gym.spaces.Box(-1.0, 1.0, (128,), np.float32)
+    assert model.policy.n_params == 128 * 6
+
+
+def test_startup_hook_is_lazy_and_idempotent(tmp_path):
+    code = (
+        "import sys, sb3_es_startup; sb3_es_startup.install(); sb3_es_startup.install();"
+        "print(sum(type(f).__name__ == 'ZooFinder' for f in sys.meta_path),"
+        " 'torch' in sys.modules, 'rl_zoo3' in sys.modules, 'sb3_es' in sys.modules)"
+    )
+    assert run(["-c", code], cwd=tmp_path).stdout.split() == ["1", "False", "False", "False"]
+    code = (
+        "import rl_zoo3.utils as u, rl_zoo3.hyperparams_opt as h;"
+        "print(*sorted(set(u.ALGOS) & {'csa_es', 'sep_cma_es', 'cma_es'}), 'csa_es' in h.HYPERPARAMS_SAMPLER)"
+    )
+    assert run(["-c", code], cwd=tmp_path).stdout.split() == ["cma_es", "csa_es", "sep_cma_es", "True"]
+
+
+def _entries():
+    for algo in ALGOS:
+        for env_id, params in yaml.safe_load((HYPERPARAMS / f"{algo}.yml").read_text()).items():
+            yield algo, env_id, params
+
+
+def test_every_yaml_key_is_accepted():
+    for algo, env_id, params in _entries():
+        cls = zoo.ZOO_ALGOS[algo]
+        accepted = set(inspect.signature(cls.__init__).parameters) | ZOO_KEYS
+        unknown = set(params) - accepted
+        assert not unknown, f"{algo}.yml {env_id}: unknown keys {unknown}"
+        assert params["policy"] in cls.policy_aliases
+        assert params["sigma0"] > 0
+        resolve_population_size(params["population_size"], 8)
+        if "normalize" in params:
+            assert eval(params["normalize"]) == {"norm_obs": True, "norm_reward": False}
+
+
+def test_every_env_id_exists():
+    pytest.importorskip("ale_py")
+    import ale_py
+
+    gym.register_envs(ale_py)
+    expected = {"CartPole-v1", "Acrobot-v1", "Pendulum-v1", "LunarLander-v3", "BipedalWalker-v3", "Humanoid-v4"}
+    seen = set()
+    for _, env_id, _ in _entries():
+        assert env_id in gym.registry, env_id
+        seen.add(env_id)
+    assert expected <= seen
+    assert sum(e.startswith("ALE/") for e in seen) == 9
+
+
+def test_three_yaml_files_share_the_paper_settings():
+    bodies = [(HYPERPARAMS / f"{algo}.yml").read_text().split("\n", 1)[1] for algo in ALGOS]
+    assert bodies[0] == bodies[1] == bodies[2]
+
+
+def test_paper_budgets_and_offsets():
+    params = yaml.safe_load((HYPERPARAMS / "csa_es.yml").read_text())
+    assert params["HalfCheetah-v4"]["n_timesteps"] == 3e6 and params["Hopper-v4"]["n_timesteps"] == 1e6
+    assert params["Humanoid-v5"]["alive_bonus_offset"] == -5.0 and params["Ant-v4"]["alive_bonus_offset"] == -1.0
+    assert "alive_bonus_offset" not in params["HalfCheetah-v4"]
+    assert params["ALE/Pong-v5"]["env_kwargs"] == {"obs_type": "ram", "frameskip": 4, "repeat_action_probability": 0.0}
+
+
+def test_ram_wrapper_scales_and_refuses_pixels():
+    pytest.importorskip("ale_py")
+    import ale_py
+
+    from sb3_es.wrappers import RamScaleWrapper
+
+    gym.register_envs(ale_py)
+    env = RamScaleWrapper(gym.make("ALE/Pong-v5", obs_type="ram", frameskip=4, repeat_action_probability=0.0))
+    obs, _ = env.reset(seed=0)
+    assert obs.dtype == np.float32 and obs.shape == (128,) and -1 <= obs.min() <= obs.max() <= 1
+    np.testing.assert_allclose(env.observation(np.array([0, 255] * 64, dtype=np.uint8))[:2], [-1.0, 1.0])
+    with pytest.raises(ValueError, match="obs_type='ram'"):
+        RamScaleWrapper(gym.make("ALE/Pong-v5"))
