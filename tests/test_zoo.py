@@ -205,3 +205,17 @@ def test_ram_wrapper_scales_and_refuses_pixels():
     np.testing.assert_allclose(env.observation(np.array([0, 255] * 64, dtype=np.uint8))[:2], [-1.0, 1.0])
     with pytest.raises(ValueError, match="obs_type='ram'"):
         RamScaleWrapper(gym.make("ALE/Pong-v5"))
+
+
+def test_wheel_ships_the_hook_and_the_yaml(tmp_path):
+    import zipfile
+
+    root = Path(zoo.__file__).parent.parent
+    run(["-m", "pip", "wheel", "-q", "--no-deps", "-w", str(tmp_path), str(root)], cwd=tmp_path)
+    (wheel,) = tmp_path.glob("sb3_es-*.whl")
+    names = set(zipfile.ZipFile(wheel).namelist())
+    expected = {"sb3_es.pth", "sb3_es.start", "sb3_es_startup.py", *(f"sb3_es/hyperparams/{a}.yml" for a in ALGOS)}
+    assert expected <= names
+    with zipfile.ZipFile(wheel) as z:
+        assert z.read("sb3_es.start").decode().strip() == "sb3_es_startup:install"
+        assert z.read("sb3_es.pth").decode().startswith("import sb3_es_startup")
