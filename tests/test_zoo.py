@@ -219,3 +219,31 @@ def test_wheel_ships_the_hook_and_the_yaml(tmp_path):
     with zipfile.ZipFile(wheel) as z:
         assert z.read("sb3_es.start").decode().strip() == "sb3_es_startup:install"
         assert z.read("sb3_es.pth").decode().startswith("import sb3_es_startup")
+
+
+BASELINES = {"ars_v1": "ars", "ars_v2": "ars", "dqn": "dqn", "dqn_linear": "dqn", "ppo": "ppo", "ppo_linear": "ppo",
+             "sac": "sac", "sac_linear": "sac"}  # fmt: skip
+
+
+@pytest.mark.parametrize("name", list(BASELINES))
+def test_baseline_configs_are_accepted(name):
+    from rl_zoo3.utils import ALGOS as ZOO
+
+    cls = ZOO[BASELINES[name]]
+    config = yaml.safe_load((HYPERPARAMS / "baselines" / f"{name}.yml").read_text())
+    assert "CartPole-v1" in config or "Pendulum-v1" in config
+    accepted = set(inspect.signature(cls.__init__).parameters) | ZOO_KEYS | {"policy_kwargs"}
+    for env_id, params in config.items():
+        assert env_id in gym.registry or env_id.startswith("ALE/"), env_id
+        assert not set(params) - accepted, f"{name} {env_id}: {set(params) - accepted}"
+        assert isinstance(params["n_timesteps"], float) and params["n_timesteps"] >= 5e5
+        if "policy_kwargs" in params:
+            from torch import nn  # noqa: F401  (the zoo evaluates policy_kwargs with nn in scope)
+
+            assert isinstance(eval(params["policy_kwargs"]), dict)
+
+
+def test_ars_baseline_runs_through_the_zoo(tmp_path):
+    conf = HYPERPARAMS / "baselines" / "ars_v2.yml"
+    run(["-m", "rl_zoo3.train", "--algo", "ars", "--env", "CartPole-v1", "-n", "2000", "-conf", str(conf)], cwd=tmp_path)
+    assert (tmp_path / "logs" / "ars" / "CartPole-v1_1" / "CartPole-v1" / "vecnormalize.pkl").is_file()

@@ -1,0 +1,113 @@
+# PPO with the original actor-critic (separate 64-64 tanh networks); Horizon T = n_steps.
+# Source: the paper's appendix (seeds/000_a690d1aa2f9d9c1f.txt), Table "PPO architecture" and "PPO Hyperparameters" (classic control / MuJoCo columns); budgets from Table "stats".
+# Use with rl-zoo3: python -m rl_zoo3.train --algo ppo --env <env> -conf hyperparams/baselines/ppo.yml
+
+CartPole-v1:
+  n_timesteps: !!float 5e+05
+  policy: 'MlpPolicy'
+  n_steps: 128
+  batch_size: 32
+  clip_range: 0.2
+  gamma: 0.99
+  gae_lambda: 0.95
+  policy_kwargs: "dict(net_arch=dict(pi=[64, 64], vf=[64, 64]), activation_fn=nn.Tanh)"
+
+Acrobot-v1:
+  n_timesteps: !!float 5e+05
+  policy: 'MlpPolicy'
+  n_steps: 128
+  batch_size: 32
+  clip_range: 0.2
+  gamma: 0.99
+  gae_lambda: 0.95
+  policy_kwargs: "dict(net_arch=dict(pi=[64, 64], vf=[64, 64]), activation_fn=nn.Tanh)"
+
+LunarLander-v3:
+  n_timesteps: !!float 5e+05
+  policy: 'MlpPolicy'
+  n_steps: 128
+  batch_size: 32
+  clip_range: 0.2
+  gamma: 0.99
+  gae_lambda: 0.95
+  policy_kwargs: "dict(net_arch=dict(pi=[64, 64], vf=[64, 64]), activation_fn=nn.Tanh)"
+
+Pendulum-v1:
+  n_timesteps: !!float 5e+05
+  policy: 'MlpPolicy'
+  n_steps: 128
+  batch_size: 32
+  clip_range: 0.2
+  gamma: 0.99
+  gae_lambda: 0.95
+  policy_kwargs: "dict(net_arch=dict(pi=[64, 64], vf=[64, 64]), activation_fn=nn.Tanh)"
+
+BipedalWalker-v3:
+  n_timesteps: !!float 2e+06
+  policy: 'MlpPolicy'
+  n_steps: 128
+  batch_size: 32
+  clip_range: 0.2
+  gamma: 0.99
+  gae_lambda: 0.95
+  policy_kwargs: "dict(net_arch=dict(pi=[64, 64], vf=[64, 64]), activation_fn=nn.Tanh)"
+
+Swimmer-v4:
+  n_timesteps: !!float 5e+05
+  policy: 'MlpPolicy'
+  n_steps: 2048
+  batch_size: 64
+  clip_range: 0.2
+  gamma: 0.99
+  gae_lambda: 0.95
+  policy_kwargs: "dict(net_arch=dict(pi=[64, 64], vf=[64, 64]), activation_fn=nn.Tanh)"
+
+HalfCheetah-v4:
+  n_timesteps: !!float 3e+06
+  policy: 'MlpPolicy'
+  n_steps: 2048
+  batch_size: 64
+  clip_range: 0.2
+  gamma: 0.99
+  gae_lambda: 0.95
+  policy_kwargs: "dict(net_arch=dict(pi=[64, 64], vf=[64, 64]), activation_fn=nn.Tanh)"
+
+Hopper-v4:
+  n_timesteps: !!float 1e+06
+  policy: 'MlpPolicy'
+  n_steps: 2048
+  batch_size: 64
+  clip_range: 0.2
+  gamma: 0.99
+  gae_lambda: 0.95
+  policy_kwargs: "dict(net_arch=dict(pi=[64, 64], vf=[64, 64]), activation_fn=nn.Tanh)"
+
+Walker2d-v4:
+  n_timesteps: !!float 2e+06
+  policy: 'MlpPolicy'
+  n_steps: 2048
+  batch_size: 64
+  clip_range: 0.2
+  gamma: 0.99
+  gae_lambda: 0.95
+  policy_kwargs: "dict(net_arch=dict(pi=[64, 64], vf=[64, 64]), activation_fn=nn.Tanh)"
+
+Ant-v4:
+  n_timesteps: !!float 1e+07
+  policy: 'MlpPolicy'
+  n_steps: 2048
+  batch_size: 64
+  clip_range: 0.2
+  gamma: 0.99
+  gae_lambda: 0.95
+  policy_kwargs: "dict(net_arch=dict(pi=[64, 64], vf=[64, 64]), activation_fn=nn.Tanh)"
+
+Humanoid-v4:
+  n_timesteps: !!float 1e+07
+  policy: 'MlpPolicy'
+  n_steps: 2048
+  batch_size: 64
+  clip_range: 0.2
+  gamma: 0.99
+  gae_lambda: 0.95
+  policy_kwargs: "dict(net_arch=dict(pi=[64, 64], vf=[64, 64]), activation_fn=nn.Tanh)"
