@@ -63,7 +63,7 @@ def test_train_writes_what_the_zoo_writes(trained, algo):
 
 @pytest.mark.parametrize("algo", ALGOS)
 def test_enjoy_loads_and_plays(trained, algo):
-    out = run(["-m", "rl_zoo3.enjoy", "--algo", algo, "--env", "CartPole-v1", "-f", "logs", "-n", "300", "--no-render"],
+    out = run(["-m", "rl_zoo3.enjoy", "--algo", algo, "--env", "CartPole-v1", "-f", "logs", "-n", "1200", "--no-render"],
               cwd=trained).stdout  # fmt: skip
     assert "Mean reward" in out or "Atari Episode Score" in out or "Episode Reward" in out
     run(["-m", "rl_zoo3.enjoy", "--algo", algo, "--env", "CartPole-v1", "-f", "logs", "-n", "100", "--no-render",
@@ -89,7 +89,7 @@ def test_plots_over_our_logs(trained):
 
 def test_zoo_benchmark_without_hub(trained):
     (trained / "bench").mkdir(exist_ok=True)
-    run(["-m", "rl_zoo3.benchmark", "--no-hub", "--log-dir", "logs", "--benchmark-dir", "bench", "-n", "300"],
+    run(["-m", "rl_zoo3.benchmark", "--no-hub", "--log-dir", "logs", "--benchmark-dir", "bench", "-n", "1200"],
         cwd=trained)  # fmt: skip
     table = (trained / "bench" / "benchmark.md").read_text()
     for algo in ALGOS:

@@ -27,7 +27,7 @@ from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback
 from stable_baselines3.common.utils import safe_mean
 
-from sb3_es.common.evaluation import RolloutResult, evaluate_candidates
+from sb3_es.common.evaluation import RolloutResult, check_vec_env, evaluate_candidates, merge_obs_moments
 from sb3_es.policies import LinearPolicy, MlpPolicy, check_spaces
 from sb3_es.strategies import EvolutionStrategy, resolve_population_size
 
@@ -115,6 +115,8 @@ class BaseES(BaseAlgorithm):
     # ------------------------------------------------------------------ setup
     def _setup_model(self) -> None:
         check_spaces(self.observation_space, self.action_space)
+        if self.env is not None:
+            check_vec_env(self.env)
         self.set_random_seed(self.seed)
         self.policy = self.policy_class(self.observation_space, self.action_space, **self.policy_kwargs)
         self.policy = self.policy.to(self.device)
@@ -172,22 +174,28 @@ class BaseES(BaseAlgorithm):
     def _run_generation(self, callback: BaseCallback) -> bool:
         """Ask, evaluate, tell. Returns False when a callback stopped training (the generation is dropped)."""
         assert self.env is not None
-        n_envs = self.env.num_envs
         candidates = self.strategy.ask()
-        seed = int(self._episode_rng.integers(0, 2**31 - 1 - n_envs))
+        task_seeds = self._episode_rng.integers(0, 2**31 - 1, size=(len(candidates), self.n_eval_episodes))
         callback.on_rollout_start()
 
-        def step_hook(new_obs: np.ndarray, rewards: np.ndarray, dones: np.ndarray, infos: list) -> bool:
-            self.num_timesteps += n_envs
+        def step_hook(new_obs: np.ndarray, rewards: np.ndarray, dones: np.ndarray, infos: list, n_active: int) -> bool:
+            self.num_timesteps += n_active  # environment steps spent on candidate episodes
             callback.update_locals({"new_obs": new_obs, "rewards": rewards, "dones": dones, "infos": infos})
             return callback.on_step()
 
-        result = evaluate_candidates(self.env, self.policy, candidates, self.n_eval_episodes, seed, step_hook)
+        result = evaluate_candidates(self.env, self.policy, candidates, task_seeds, step_hook)
         callback.on_rollout_end()
         if not result.completed:
             return False
+        self._update_obs_statistics(result)
         self._tell(candidates, result)
         return not result.stop_requested
+
+    def _update_obs_statistics(self, result: RolloutResult) -> None:
+        """Merge the generation's observation moments into the training VecNormalize (if it is training)."""
+        vec_normalize = self.get_vec_normalize_env()
+        if vec_normalize is not None and vec_normalize.training and result.obs_moments is not None:
+            merge_obs_moments(vec_normalize.obs_rms, result.obs_moments)
 
     def _tell(self, candidates: np.ndarray, result: RolloutResult) -> None:
         fitness = result.fitness(self.alive_bonus_offset)
