@@ -17,9 +17,10 @@ import pathlib
 import sys
 import time
 import zipfile
-from collections.abc import Iterable
+from collections.abc import Callable, Iterable
 from typing import Any, ClassVar, TypeVar
 
+import gymnasium as gym
 import numpy as np
 import torch as th
 from stable_baselines3.common.base_class import BaseAlgorithm
@@ -28,6 +29,7 @@ from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback
 from stable_baselines3.common.utils import safe_mean
 
 from sb3_es.common.evaluation import RolloutResult, check_vec_env, evaluate_candidates, merge_obs_moments
+from sb3_es.common.workers import WORKER_BACKENDS, WorkerSpec, make_env_factory, make_worker_pool
 from sb3_es.policies import LinearPolicy, MlpPolicy, check_spaces
 from sb3_es.strategies import EvolutionStrategy, resolve_population_size
 
@@ -55,6 +57,12 @@ class BaseES(BaseAlgorithm):
     :param seed: seed for the strategy, the episodes and the environment
     :param verbose: 0 no output, 1 info messages (training logs), 2 debug
     :param device: device of the torch policy (the ES itself runs in numpy on the CPU)
+    :param n_workers: evaluate the candidates of a generation on this many workers (1: in this process)
+    :param worker_backend: ``"process"`` (worker processes on this machine) or ``"ray"`` (Ray actors, on the
+        cluster at ``ray_address`` or ``$RAY_ADDRESS``, else a local one)
+    :param env_factory: callable returning the gymnasium env each worker builds its slots from; by default
+        the training env is rebuilt from its gymnasium spec (with the wrappers the spec recorded)
+    :param ray_address: address of an existing Ray cluster (overrides ``$RAY_ADDRESS``)
     :param _init_setup_model: whether or not to build the model on creation
     """
 
@@ -78,6 +86,10 @@ class BaseES(BaseAlgorithm):
         seed: int | None = None,
         verbose: int = 0,
         device: th.device | str = "auto",
+        n_workers: int = 1,
+        worker_backend: str = "process",
+        env_factory: Callable[[], gym.Env] | None = None,
+        ray_address: str | None = None,
         _init_setup_model: bool = True,
     ) -> None:
         # check cheap hyperparameters before any environment is built
@@ -90,6 +102,12 @@ class BaseES(BaseAlgorithm):
             raise TypeError(f"alive_bonus_offset must be a float, got {alive_bonus_offset!r}")
         if not math.isfinite(alive_bonus_offset):
             raise ValueError(f"alive_bonus_offset must be finite, got {alive_bonus_offset!r}")
+        if isinstance(n_workers, bool) or not isinstance(n_workers, numbers.Integral) or n_workers < 1:
+            raise ValueError(f"n_workers must be an int >= 1, got {n_workers!r}")
+        if worker_backend not in WORKER_BACKENDS:
+            raise ValueError(f"worker_backend must be one of {WORKER_BACKENDS}, got {worker_backend!r}")
+        if env_factory is not None and not callable(env_factory):
+            raise TypeError(f"env_factory must be a callable returning a gymnasium env, got {env_factory!r}")
         super().__init__(
             policy=policy,
             env=env,
@@ -106,6 +124,11 @@ class BaseES(BaseAlgorithm):
         self.population_size = population_size
         self.n_eval_episodes = int(n_eval_episodes)
         self.alive_bonus_offset = float(alive_bonus_offset)
+        self.n_workers = int(n_workers)
+        self.worker_backend = worker_backend
+        self.env_factory = env_factory
+        self.ray_address = ray_address
+        self._worker_pool: Any = None
         self.best_candidate: np.ndarray | None = None
         self.best_fitness = -math.inf
         self._last_fitness: np.ndarray | None = None
@@ -131,7 +154,7 @@ class BaseES(BaseAlgorithm):
         self._episode_rng = np.random.default_rng(episode_seed)
 
     def _excluded_save_params(self) -> list[str]:
-        return [*super()._excluded_save_params(), "strategy"]
+        return [*super()._excluded_save_params(), "strategy", "_worker_pool"]
 
     # ------------------------------------------------------------------ training loop
     def learn(
@@ -162,12 +185,15 @@ class BaseES(BaseAlgorithm):
         )
         callback.on_training_start(locals(), globals())
         assert self.env is not None, "You must set the environment before calling learn()"
-        while self.num_timesteps < total_timesteps:
-            if not self._run_generation(callback):
-                break
-            self._update_current_progress_remaining(self.num_timesteps, total_timesteps)
-            if log_interval is not None and log_interval > 0 and self.strategy.generation % log_interval == 0:
-                self.dump_logs()
+        try:
+            while self.num_timesteps < total_timesteps:
+                if not self._run_generation(callback):
+                    break
+                self._update_current_progress_remaining(self.num_timesteps, total_timesteps)
+                if log_interval is not None and log_interval > 0 and self.strategy.generation % log_interval == 0:
+                    self.dump_logs()
+        finally:  # also on errors and KeyboardInterrupt: no worker outlives learn()
+            self.close_workers()
         callback.on_training_end()
         return self
 
@@ -183,13 +209,64 @@ class BaseES(BaseAlgorithm):
             callback.update_locals({"new_obs": new_obs, "rewards": rewards, "dones": dones, "infos": infos})
             return callback.on_step()
 
-        result = evaluate_candidates(self.env, self.policy, candidates, task_seeds, step_hook)
+        if self.n_workers > 1:
+            result = self._workers().evaluate(candidates, task_seeds, self._obs_statistics_snapshot())
+            self._replay_steps(result, callback)
+        else:
+            result = evaluate_candidates(self.env, self.policy, candidates, task_seeds, step_hook)
         callback.on_rollout_end()
         if not result.completed:
             return False
         self._update_obs_statistics(result)
         self._tell(candidates, result)
         return not result.stop_requested
+
+    # ------------------------------------------------------------------ workers
+    def _workers(self) -> Any:
+        """The worker pool, started on first use (closed by ``learn`` when it returns)."""
+        if self._worker_pool is None:
+            assert self.env is not None
+            vec_normalize = self.get_vec_normalize_env()
+            normalize = None
+            if vec_normalize is not None and vec_normalize.norm_obs:
+                normalize = {"clip_obs": vec_normalize.clip_obs, "epsilon": vec_normalize.epsilon}
+            spec = WorkerSpec(
+                env_factory=make_env_factory(self.env, self.env_factory),
+                n_slots=self.env.num_envs,
+                policy_class=type(self.policy),
+                policy_kwargs=self.policy._get_constructor_parameters(),
+                normalize=normalize,
+            )
+            self._worker_pool = make_worker_pool(self.worker_backend, self.n_workers, spec, self.ray_address)
+        return self._worker_pool
+
+    def close_workers(self) -> None:
+        """Shut the worker pool down (it restarts on the next ``learn``)."""
+        if self._worker_pool is not None:
+            pool, self._worker_pool = self._worker_pool, None
+            pool.close()
+
+    def _obs_statistics_snapshot(self) -> tuple | None:
+        vec_normalize = self.get_vec_normalize_env()
+        if vec_normalize is None or not vec_normalize.norm_obs:
+            return None
+        rms = vec_normalize.obs_rms
+        return rms.mean.copy(), rms.var.copy(), rms.count
+
+    def _replay_steps(self, result: RolloutResult, callback: BaseCallback) -> None:
+        """After a generation on workers: ``on_step`` for its steps, ``n_envs`` environment steps at a time."""
+        assert self.env is not None
+        n_envs = self.env.num_envs
+        dones, infos, rewards = np.zeros(n_envs, dtype=bool), [{} for _ in range(n_envs)], np.zeros(n_envs)
+        remaining = result.n_steps
+        while remaining > 0:
+            step = min(n_envs, remaining)
+            remaining -= step
+            self.num_timesteps += step
+            callback.update_locals({"new_obs": None, "rewards": rewards, "dones": dones, "infos": infos})
+            if not callback.on_step():
+                result.stop_requested = True
+                return
 
     def _update_obs_statistics(self, result: RolloutResult) -> None:
         """Merge the generation's observation moments into the training VecNormalize (if it is training)."""

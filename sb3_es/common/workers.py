@@ -1,0 +1,388 @@
+"""Candidate evaluation on worker processes or Ray actors: whole chunks of candidates, never single steps.
+
+Each worker owns a DummyVecEnv (built from an env factory) and the policy; per generation it gets
+a chunk of candidate weights, their episode seeds and a snapshot of the observation statistics,
+runs :func:`~sb3_es.common.evaluation.evaluate_candidates` on it and sends back returns, lengths and
+observation moments. Because every task is seeded and normalized independently of where it runs,
+the merged result equals the in-process one. No ES math lives here.
+"""
+
+from __future__ import annotations
+
+import copy
+import multiprocessing as mp
+import os
+import traceback
+from collections.abc import Callable
+from dataclasses import dataclass
+from multiprocessing.connection import Connection, wait
+from typing import Any
+
+import cloudpickle
+import gymnasium as gym
+import numpy as np
+
+from sb3_es.common.evaluation import RolloutResult, evaluate_candidates
+
+#: environment variables that pin BLAS / OpenMP pools to one thread inside workers
+SINGLE_THREAD_ENV = {v: "1" for v in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "NUMEXPR_NUM_THREADS")}
+WORKER_BACKENDS = ("process", "ray")
+
+
+class WorkerError(RuntimeError):
+    """An exception raised inside a worker; the message carries the worker's traceback."""
+
+
+# ---------------------------------------------------------------------------------------------- env factory
+class SpecEnvFactory:
+    """Rebuild an environment from its gymnasium spec, with the wrappers the spec recorded (SB3's Monitor dropped).
+
+    :param spec: the training environment's ``EnvSpec``
+    """
+
+    def __init__(self, spec: gym.envs.registration.EnvSpec) -> None:
+        wrappers = []
+        for wrapper in spec.additional_wrappers:
+            if wrapper.entry_point == "stable_baselines3.common.monitor:Monitor":
+                continue  # workers need no episode monitor
+            if wrapper.kwargs is None:
+                raise ValueError(
+                    f"Cannot rebuild the training env in workers: its wrapper {wrapper.name} does not record its "
+                    "constructor arguments (gymnasium.utils.RecordConstructorArgs). Pass env_factory=<a callable "
+                    "returning the wrapped gymnasium env>, or create the model from an env id."
+                )
+            wrappers.append(wrapper)
+        self.spec = copy.deepcopy(spec)
+        self.spec.additional_wrappers = tuple(wrappers)
+
+    def __call__(self) -> gym.Env:
+        return gym.make(self.spec)
+
+
+def make_env_factory(env: Any, env_factory: Callable[[], gym.Env] | None) -> Callable[[], gym.Env]:
+    """The user's factory, else one rebuilt from the VecEnv's gymnasium spec (clear error if impossible).
+
+    :param env: the model's VecEnv (VecNormalize allowed on top)
+    :param env_factory: a user-supplied callable returning a gymnasium env, or None
+    """
+    if env_factory is not None:
+        if not callable(env_factory):
+            raise TypeError(f"env_factory must be a callable returning a gymnasium env, got {env_factory!r}")
+        return env_factory
+    base = env.venv if hasattr(env, "venv") else env
+    spec = base.get_attr("spec", [0])[0]
+    if spec is None:
+        raise ValueError(
+            "Cannot rebuild the training env in workers: it has no gymnasium spec (not made by gym.make). "
+            "Pass env_factory=<a callable returning the gymnasium env>."
+        )
+    return SpecEnvFactory(spec)
+
+
+# ---------------------------------------------------------------------------------------------- worker side
+def pin_threads() -> None:
+    """One BLAS/OpenMP/torch thread in this process: the environment variables only reach libraries
+    loaded after they are set, and a forked worker inherits libraries already loaded by its parent."""
+    from threadpoolctl import threadpool_limits
+
+    threadpool_limits(1)
+    import torch
+
+    torch.set_num_threads(1)
+
+
+@dataclass
+class WorkerSpec:
+    """What a worker needs to build its environments and policy (sent once, cloudpickled)."""
+
+    env_factory: Callable[[], gym.Env]
+    n_slots: int
+    policy_class: type
+    policy_kwargs: dict[str, Any]
+    normalize: dict[str, Any] | None  # VecNormalize settings (clip_obs, epsilon) or None
+
+
+class WorkerState:
+    """The environments and policy of one worker; also the body of a Ray actor."""
+
+    def __init__(self, spec_bytes: bytes) -> None:
+        from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
+
+        spec: WorkerSpec = cloudpickle.loads(spec_bytes)
+        pin_threads()
+        env = DummyVecEnv([spec.env_factory] * spec.n_slots)
+        if spec.normalize is not None:
+            env = VecNormalize(env, training=False, norm_obs=True, norm_reward=False, **spec.normalize)
+        self.env = env
+        self.policy = spec.policy_class(**spec.policy_kwargs)
+
+    def evaluate(self, candidates: np.ndarray, task_seeds: np.ndarray, obs_rms: tuple | None) -> tuple:
+        if obs_rms is not None:
+            rms = self.env.obs_rms
+            rms.mean, rms.var, rms.count = obs_rms
+        result = evaluate_candidates(self.env, self.policy, candidates, task_seeds)
+        return result.returns, result.lengths, result.obs_moments
+
+
+def _process_main(conn: Connection, spec_bytes: bytes) -> None:
+    """Loop of a worker process: ("evaluate", args) -> ("ok", result) | ("error", traceback); ("close",)."""
+    import signal
+
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the main process's business: it closes the pool
+    try:
+        state = WorkerState(spec_bytes)
+    except Exception:
+        conn.send(("error", traceback.format_exc()))
+        return
+    conn.send(("ready", os.getpid()))
+    while True:
+        try:
+            message = conn.recv()
+        except (EOFError, KeyboardInterrupt):
+            return
+        if message[0] == "close":
+            return
+        try:
+            conn.send(("ok", state.evaluate(*message[1])))
+        except Exception:
+            conn.send(("error", traceback.format_exc()))
+
+
+# ---------------------------------------------------------------------------------------------- pools
+#: chunks per worker and generation: several, handed out as workers finish, so that a worker that
+#: drew long episodes does not hold the generation up while the other one idles
+CHUNKS_PER_WORKER = 1
+
+
+def _chunks(n_candidates: int, n_workers: int) -> list[np.ndarray]:
+    n_chunks = min(n_candidates, n_workers * CHUNKS_PER_WORKER)
+    return [c for c in np.array_split(np.arange(n_candidates), n_chunks) if len(c)]
+
+
+def _merge(parts: list[tuple]) -> RolloutResult:
+    returns = np.concatenate([p[0] for p in parts])
+    lengths = np.concatenate([p[1] for p in parts])
+    moments = None
+    if parts[0][2] is not None:
+        moments = tuple(np.concatenate([p[2][i] for p in parts]) for i in range(3))
+    return RolloutResult(returns, lengths, moments)  # type: ignore[arg-type]
+
+
+class ProcessWorkerPool:
+    """Worker processes on this machine, restarted (and their chunk re-evaluated) if they die.
+
+    :param n_workers: number of processes
+    :param spec: what each worker builds
+    :param max_restarts: restarts allowed per ``evaluate`` call before giving up
+    """
+
+    def __init__(self, n_workers: int, spec: WorkerSpec, max_restarts: int = 3) -> None:
+        self._spec_bytes = cloudpickle.dumps(spec)
+        self.max_restarts = max_restarts
+        self.bytes_sent = 0
+        # fork: no re-import of the user's __main__ (scripts need no `if __name__ == "__main__"` guard) and
+        # a cheap start; workers touch no torch thread pool (they run numpy and the simulator only)
+        self._ctx = mp.get_context("fork" if "fork" in mp.get_all_start_methods() else "spawn")
+        self._workers: list[tuple[Any, Connection]] = []
+        try:
+            for _ in range(n_workers):
+                self._workers.append(self._start())
+            for i in range(n_workers):
+                self._wait_ready(i)
+        except BaseException:
+            self.close()
+            raise
+
+    def _start(self) -> tuple[Any, Connection]:
+        parent, child = self._ctx.Pipe()
+        saved = {k: os.environ.get(k) for k in SINGLE_THREAD_ENV}
+        os.environ.update(SINGLE_THREAD_ENV)  # inherited by the child at start: BLAS pinned to 1 thread
+        try:
+            process = self._ctx.Process(target=_process_main, args=(child, self._spec_bytes), daemon=True)
+            process.start()
+        finally:
+            for key, value in saved.items():
+                if value is None:
+                    os.environ.pop(key, None)
+                else:
+                    os.environ[key] = value
+        child.close()
+        return process, parent
+
+    def _wait_ready(self, i: int) -> None:
+        process, conn = self._workers[i]
+        try:
+            kind, payload = conn.recv()
+        except EOFError as exc:
+            process.join(timeout=5)
+            raise WorkerError(f"worker {i} died while starting (exit code {process.exitcode})") from exc
+        if kind == "error":
+            raise WorkerError(f"worker {i} failed to start:\n{payload}")
+
+    def _restart(self, i: int) -> None:
+        process, conn = self._workers[i]
+        conn.close()
+        process.join(timeout=1)
+        if process.is_alive():  # not dead after all (e.g. a broken pipe): make sure it is
+            process.kill()
+            process.join()
+        self._workers[i] = self._start()
+        self._wait_ready(i)
+
+    @property
+    def pids(self) -> list[int]:
+        return [p.pid for p, _ in self._workers]
+
+    def evaluate(self, candidates: np.ndarray, task_seeds: np.ndarray, obs_rms: tuple | None) -> RolloutResult:
+        """Hand out contiguous chunks of candidates to free workers; merge the results in task order."""
+        chunks = _chunks(len(candidates), len(self._workers))
+        messages = [("evaluate", (candidates[c], task_seeds[c], obs_rms)) for c in chunks]
+        queue = list(range(len(chunks)))[::-1]
+        results: dict[int, tuple] = {}
+        busy: dict[int, int] = {}  # worker -> chunk
+        restarts = 0
+        for i in range(len(self._workers)):
+            if queue:
+                busy[i] = queue.pop()
+                self._send(i, messages[busy[i]])
+        while busy:
+            # a dead worker makes both its pipe and its sentinel ready: handle each worker once per round,
+            # and only through objects of its current process (not one replaced earlier in this round)
+            owners = {}
+            for i in busy:
+                process, conn = self._workers[i]
+                owners[conn] = owners[process.sentinel] = (i, process)
+            handled = set()
+            for ready in wait(list(owners)):
+                i, process = owners[ready]
+                if i in handled or i not in busy or self._workers[i][0] is not process:
+                    continue
+                handled.add(i)
+                conn = self._workers[i][1]
+                try:
+                    if ready is conn or conn.poll():
+                        kind, payload = conn.recv()
+                    else:
+                        raise EOFError
+                except (EOFError, OSError):
+                    restarts += 1
+                    if restarts > self.max_restarts:
+                        raise WorkerError(
+                            f"worker {i} died {restarts} times in one generation (exit code "
+                            f"{self._workers[i][0].exitcode}); giving up after max_restarts={self.max_restarts}"
+                        ) from None
+                    self._restart(i)
+                    self._send(i, messages[busy[i]])  # re-evaluate the chunk it was working on
+                    continue
+                if kind == "error":
+                    raise WorkerError(f"exception in worker {i} (pid {self._workers[i][0].pid}):\n{payload}")
+                results[busy.pop(i)] = payload
+                if queue:
+                    busy[i] = queue.pop()
+                    self._send(i, messages[busy[i]])
+        return _merge([results[k] for k in range(len(chunks))])
+
+    def _send(self, i: int, message: tuple) -> None:
+        data = cloudpickle.dumps(message)
+        self.bytes_sent += len(data)
+        try:
+            self._workers[i][1].send_bytes(data)
+        except (BrokenPipeError, OSError):
+            pass  # the sentinel reports the dead worker; evaluate() restarts it
+
+    def close(self) -> None:
+        """Stop every worker (ask, then terminate); leaves no child process behind."""
+        for _, conn in self._workers:
+            try:
+                conn.send(("close",))
+            except (BrokenPipeError, OSError):
+                pass
+        for process, conn in self._workers:
+            process.join(timeout=2)
+            if process.is_alive():
+                process.terminate()
+                process.join(timeout=2)
+            if process.is_alive():  # pragma: no cover
+                process.kill()
+                process.join()
+            conn.close()
+        self._workers = []
+
+
+class RayWorkerPool:
+    """Ray actors (one per worker) that keep their environments between generations.
+
+    Connects to the cluster at ``address`` or ``$RAY_ADDRESS`` when given, else starts a local one.
+
+    :param n_workers: number of actors
+    :param spec: what each actor builds
+    :param address: Ray cluster address (None: ``$RAY_ADDRESS`` or a new local cluster)
+    :param max_restarts: actor re-creations allowed per ``evaluate`` call
+    """
+
+    def __init__(self, n_workers: int, spec: WorkerSpec, address: str | None = None, max_restarts: int = 3) -> None:
+        try:
+            import ray
+        except ImportError as exc:
+            raise ImportError('worker_backend="ray" needs Ray: pip install "sb3-es[ray]"') from exc
+        self._ray = ray
+        if not ray.is_initialized():
+            address = address or os.environ.get("RAY_ADDRESS")
+            if address:
+                ray.init(address=address, log_to_driver=False)
+            else:
+                ray.init(num_cpus=max(n_workers, 1), include_dashboard=False, log_to_driver=False)
+        self._spec_ref = ray.put(cloudpickle.dumps(spec))
+        self._actor_class = ray.remote(num_cpus=1, runtime_env={"env_vars": SINGLE_THREAD_ENV})(WorkerState)
+        self.max_restarts = max_restarts
+        self.bytes_sent = 0
+        self._actors = [self._actor_class.remote(self._spec_ref) for _ in range(n_workers)]
+
+    def evaluate(self, candidates: np.ndarray, task_seeds: np.ndarray, obs_rms: tuple | None) -> RolloutResult:
+        """Hand out chunks to free actors (``ray.wait``); merge the results in task order."""
+        ray = self._ray
+        chunks = _chunks(len(candidates), len(self._actors))
+        args = [(candidates[c], task_seeds[c], obs_rms) for c in chunks]
+        self.bytes_sent += sum(len(cloudpickle.dumps(a)) for a in args)
+        queue = list(range(len(chunks)))[::-1]
+        results: dict[int, tuple] = {}
+        running: dict[Any, tuple[int, int]] = {}  # future -> (actor, chunk)
+        restarts = 0
+
+        def submit(actor: int, chunk: int) -> None:
+            running[self._actors[actor].evaluate.remote(*args[chunk])] = (actor, chunk)
+
+        for actor in range(len(self._actors)):
+            if queue:
+                submit(actor, queue.pop())
+        while running:
+            (future,), _ = ray.wait(list(running), num_returns=1)
+            actor, chunk = running.pop(future)
+            try:
+                results[chunk] = ray.get(future)
+            except ray.exceptions.RayActorError:
+                restarts += 1
+                if restarts > self.max_restarts:
+                    raise WorkerError(f"Ray actor {actor} died {restarts} times in one generation; giving up") from None
+                self._actors[actor] = self._actor_class.remote(self._spec_ref)
+                submit(actor, chunk)
+                continue
+            except ray.exceptions.RayTaskError as exc:
+                raise WorkerError(f"exception in Ray actor {actor}:\n{exc}") from None
+            if queue:
+                submit(actor, queue.pop())
+        return _merge([results[k] for k in range(len(chunks))])
+
+    def close(self) -> None:
+        for actor in self._actors:
+            self._ray.kill(actor)
+        self._actors = []
+
+
+def make_worker_pool(backend: str, n_workers: int, spec: WorkerSpec, address: str | None = None) -> Any:
+    """Create the pool for ``worker_backend`` ("process" or "ray")."""
+    if backend == "process":
+        return ProcessWorkerPool(n_workers, spec)
+    if backend == "ray":
+        return RayWorkerPool(n_workers, spec, address=address)
+    raise ValueError(f"worker_backend must be one of {WORKER_BACKENDS}, got {backend!r}")

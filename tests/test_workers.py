@@ -1,0 +1,215 @@
+"""Evaluation on worker processes and Ray actors: same results, faults, no stray processes."""
+
+import multiprocessing as mp
+import os
+import signal
+import sys
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from stable_baselines3.common.callbacks import BaseCallback
+from stable_baselines3.common.env_util import make_vec_env
+from stable_baselines3.common.vec_env import VecNormalize
+
+from sb3_es import CMAES, CSAES, SepCMAES
+from sb3_es.common.workers import WorkerError
+
+
+def _normalized(env_id="Pendulum-v1", n_envs=3):
+    return VecNormalize(make_vec_env(env_id, n_envs=n_envs), norm_obs=True, norm_reward=False)
+
+
+def _alive(pid):
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    # a zombie still answers kill(0); read its state
+    with open(f"/proc/{pid}/stat") as f:
+        return f.read().split(") ")[1][0] != "Z"
+
+
+class PidRecorder(BaseCallback):
+    def __init__(self):
+        super().__init__()
+        self.pids = []
+
+    def _on_rollout_end(self):
+        pool = self.model._worker_pool
+        if pool is not None:
+            self.pids = list(pool.pids)
+
+    def _on_step(self):
+        return True
+
+
+@pytest.mark.parametrize("algo", [CSAES, SepCMAES, CMAES])
+def test_same_result_with_one_or_two_workers(algo):
+    results = []
+    for n_workers in (1, 2):
+        env = _normalized()
+        model = algo("LinearPolicy", env, population_size=6, seed=11, n_workers=n_workers)
+        model.learn(4000)
+        results.append((model.strategy.mean, model.strategy.sigma, model.num_timesteps, env.obs_rms.mean.copy(),
+                        env.obs_rms.var.copy(), model.best_fitness))  # fmt: skip
+    (a, b) = results
+    np.testing.assert_array_equal(a[0], b[0])
+    assert a[1:3] == b[1:3] and a[5] == b[5]
+    np.testing.assert_array_equal(a[3], b[3])
+    np.testing.assert_array_equal(a[4], b[4])
+
+
+def test_no_child_processes_remain_and_callbacks_see_every_step():
+    recorder = PidRecorder()
+    model = CSAES("LinearPolicy", make_vec_env("CartPole-v1", n_envs=2), population_size=4, seed=0, n_workers=2)
+    model.learn(1500, callback=recorder)
+    assert len(recorder.pids) == 2
+    assert recorder.n_calls >= model.num_timesteps / 2
+    assert model._worker_pool is None and mp.active_children() == []
+    assert not any(_alive(pid) for pid in recorder.pids)
+
+
+class _Crashing(gym.Wrapper):
+    """Raises inside the worker once the episode reaches step 5."""
+
+    def step(self, action):
+        self._t = getattr(self, "_t", 0) + 1
+        if self._t >= 5:
+            raise ValueError("boom inside the environment")
+        return self.env.step(action)
+
+
+def _crashing_env():
+    return _Crashing(gym.make("CartPole-v1"))
+
+
+def test_env_exception_surfaces_with_worker_traceback_and_nothing_is_lost(tmp_path):
+    model = CSAES("LinearPolicy", "CartPole-v1", population_size=4, seed=0)
+    model.learn(300)
+    generation, mean = model.strategy.generation, model.strategy.mean
+    model.n_workers, model.env_factory = 2, _crashing_env
+    with pytest.raises(WorkerError, match=r"(?s)exception in worker.*Traceback.*ValueError: boom inside the environment"):
+        model.learn(300, reset_num_timesteps=False)
+    assert mp.active_children() == []
+    assert model.strategy.generation == generation
+    np.testing.assert_array_equal(model.strategy.mean, mean)
+    model.save(tmp_path / "after_error")
+    assert CSAES.load(tmp_path / "after_error").strategy.generation == generation
+
+
+class _KillOnce(gym.Wrapper):
+    """SIGKILLs its own worker process at step 10 of an episode, once per marker file."""
+
+    def __init__(self, env, marker):
+        super().__init__(env)
+        self.marker, self._t = marker, 0
+
+    def reset(self, **kwargs):
+        self._t = 0
+        return self.env.reset(**kwargs)
+
+    def step(self, action):
+        self._t += 1
+        if self._t == 10 and self.marker is not None and not os.path.exists(self.marker):
+            open(self.marker, "w").close()
+            os.kill(os.getpid(), signal.SIGKILL)
+        return self.env.step(action)
+
+
+def test_killed_worker_is_replaced_and_its_candidates_re_evaluated(tmp_path):
+    marker = str(tmp_path / "killed")
+    reference = CSAES("LinearPolicy", make_vec_env("CartPole-v1", n_envs=2), population_size=6, seed=2)
+    reference.learn(2000)
+    model = CSAES("LinearPolicy", make_vec_env("CartPole-v1", n_envs=2), population_size=6, seed=2, n_workers=2,
+                  env_factory=lambda: _KillOnce(gym.make("CartPole-v1"), marker))  # fmt: skip
+    model.learn(2000)
+    assert os.path.exists(marker), "no worker was killed"
+    np.testing.assert_array_equal(model.strategy.mean, reference.strategy.mean)
+    assert model.num_timesteps == reference.num_timesteps
+    assert mp.active_children() == []
+
+
+class _AlwaysKill(gym.Wrapper):
+    def step(self, action):
+        os.kill(os.getpid(), signal.SIGKILL)
+
+
+def test_worker_that_keeps_dying_gives_a_clear_error():
+    model = CSAES("LinearPolicy", "CartPole-v1", population_size=4, n_workers=2,
+                  env_factory=lambda: _AlwaysKill(gym.make("CartPole-v1")))  # fmt: skip
+    with pytest.raises(WorkerError, match="max_restarts=3"):
+        model.learn(500)
+    assert mp.active_children() == []
+    assert model.strategy.generation == 0
+
+
+class _Interrupt(BaseCallback):
+    def _on_step(self):
+        raise KeyboardInterrupt
+
+
+def test_keyboard_interrupt_closes_workers():
+    recorder = PidRecorder()
+    model = CSAES("LinearPolicy", "CartPole-v1", population_size=4, n_workers=2)
+    model.learn(300, callback=recorder)
+    with pytest.raises(KeyboardInterrupt):
+        model.learn(300, callback=_Interrupt(), reset_num_timesteps=False)
+    assert model._worker_pool is None and mp.active_children() == []
+
+
+class _Unrecorded(gym.Wrapper):
+    pass
+
+
+def test_unrebuildable_env_asks_for_an_env_factory():
+    env = make_vec_env("CartPole-v1", wrapper_class=_Unrecorded)
+    model = CSAES("LinearPolicy", env, population_size=4, n_workers=2)
+    with pytest.raises(ValueError, match=r"wrapper _Unrecorded does not record.*env_factory"):
+        model.learn(100)
+
+
+def test_recorded_wrappers_are_rebuilt_in_workers():
+    from gymnasium.wrappers import RescaleAction
+
+    env = make_vec_env("Pendulum-v1", n_envs=2, wrapper_class=RescaleAction, wrapper_kwargs=dict(min_action=-1, max_action=1))
+    model = SepCMAES("LinearPolicy", env, population_size=4, n_workers=2, seed=0)
+    model.learn(800)
+    assert model.num_timesteps >= 800
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "error", "match"),
+    [
+        (dict(n_workers=0), ValueError, "n_workers"),
+        (dict(worker_backend="mpi"), ValueError, r"worker_backend must be one of \('process', 'ray'\)"),
+        (dict(env_factory="CartPole-v1"), TypeError, "env_factory"),
+    ],
+)
+def test_bad_worker_arguments(kwargs, error, match):
+    with pytest.raises(error, match=match):
+        CSAES("LinearPolicy", "CartPole-v1", **kwargs)
+
+
+def test_ray_missing_gives_install_hint(monkeypatch):
+    monkeypatch.setitem(sys.modules, "ray", None)
+    model = CSAES("LinearPolicy", "CartPole-v1", population_size=4, n_workers=2, worker_backend="ray")
+    with pytest.raises(ImportError, match=r'pip install "sb3-es\[ray\]"'):
+        model.learn(100)
+
+
+@pytest.mark.ray
+def test_ray_backend_matches_in_process():
+    ray = pytest.importorskip("ray")
+    try:
+        results = []
+        for kwargs in ({}, dict(n_workers=2, worker_backend="ray")):
+            env = _normalized("CartPole-v1", n_envs=2)
+            model = CMAES("LinearPolicy", env, population_size=6, seed=5, **kwargs)
+            model.learn(3000)
+            results.append((model.strategy.mean, model.num_timesteps, env.obs_rms.mean.copy()))
+        np.testing.assert_array_equal(results[0][0], results[1][0])
+        assert results[0][1] == results[1][1]
+        np.testing.assert_array_equal(results[0][2], results[1][2])
+    finally:
+        ray.shutdown()
