@@ -247,3 +247,10 @@ def test_ars_baseline_runs_through_the_zoo(tmp_path):
     conf = HYPERPARAMS / "baselines" / "ars_v2.yml"
     run(["-m", "rl_zoo3.train", "--algo", "ars", "--env", "CartPole-v1", "-n", "2000", "-conf", str(conf)], cwd=tmp_path)
     assert (tmp_path / "logs" / "ars" / "CartPole-v1_1" / "CartPole-v1" / "vecnormalize.pkl").is_file()
+
+
+def test_workers_from_the_zoo_command_line(tmp_path):
+    run(["-m", "rl_zoo3.train", "--algo", "csa_es", "--env", "CartPole-v1", "-n", "1000", "-params", "n_workers:2"],
+        cwd=tmp_path)  # fmt: skip
+    model = zoo.ZOO_ALGOS["csa_es"].load(tmp_path / "logs" / "csa_es" / "CartPole-v1_1" / "CartPole-v1.zip")
+    assert model.n_workers == 2 and model.strategy.generation > 0
