@@ -112,7 +112,7 @@ def main() -> None:
     print(f"{'case':<28}{'lambda':>7}{'sb3-es ms':>11}{'pycma ms':>10}{'cmaes ms':>10}")
     for n in (102, 1000):
         lam = default_population_size(n)
-        gens = 200 if n == 102 else 30
+        gens = 400 if n == 102 else 96  # n=1000: 12 eigendecompositions (every 8 generations)
         ours, _ = time_ours(CMAStrategy, n, lam, gens)
         print(f"{f'CMA n={n}':<28}{lam:>7}{ours:>11.2f}{time_pycma(n, lam, gens):>10.2f}{time_cmaes(n, lam, gens):>10.2f}")
     n = 6392

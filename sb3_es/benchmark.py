@@ -1,0 +1,313 @@
+"""Reproduce the paper's results tables and curves with rl-zoo3: ``python -m sb3_es.benchmark run|report``.
+
+``run`` trains every (algo, env, seed) through ``python -m rl_zoo3.train`` (so rl-zoo3's
+ExperimentManager, our YAML for the ES and ``hyperparams/baselines`` for ARS), up to ``--jobs`` at
+a time, each in its own ordinary zoo log folder ``<log-folder>/<algo>/seed_<s>/``. A finished run
+leaves ``done.json``; runs with it are skipped, others (never started or killed) start afresh.
+
+``report`` reads those folders and writes ``summary.csv``, ``evaluations.csv`` (the compact
+per-run evaluation data, enough to regenerate everything), ``README.md`` (our tables beside the
+paper's) and one PNG of training curves per environment into ``--out`` (``docs/results``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import math
+import os
+import shutil
+import subprocess
+import sys
+import time
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from sb3_es.zoo import ZOO_ALGOS, hyperparams_dir
+
+#: label -> (rl-zoo3 algo, config file or None for our default YAML)
+ALGORITHMS: dict[str, tuple[str, str | None]] = {
+    **{key: (key, None) for key in ZOO_ALGOS},
+    "ars_v1": ("ars", "baselines/ars_v1.yml"),
+    "ars_v2": ("ars", "baselines/ars_v2.yml"),
+}
+PAPER_LABELS = {"csa_es": "CSA-ES", "cma_es": "CMA-ES", "sep_cma_es": "sep-CMA-ES", "ars_v1": "ARS-V1", "ars_v2": "ARS-V2"}
+
+#: the paper's Table "stats" (maximum episodic return, mean of 5 trials) and Table "stats2" (lowest
+#: timesteps to the threshold in any trial; inf = never). Budget in timesteps. Columns: csa, cma, sep, ars1, ars2.
+_INF = math.inf
+PAPER: dict[str, dict] = {
+    "CartPole-v1": dict(
+        budget=5e5, threshold=475, max_return=(500, 500, 500, 500, 500), to_threshold=(3e3, 2e3, 3e3, 1e3, 560)
+    ),
+    "Acrobot-v1": dict(
+        budget=5e5, threshold=-100, max_return=(-75, -73, -75, -69, -69), to_threshold=(4e3, 5e3, 4e3, 7e3, 1e4)
+    ),
+    "Pendulum-v1": dict(budget=5e5, threshold=-100, max_return=(-669, -668, -731, -898, -964), to_threshold=(_INF,) * 5),
+    "LunarLander-v3": dict(
+        budget=5e5, threshold=200, max_return=(268, 273, 269, 204, 263), to_threshold=(5e4, 7e4, 6e4, 2e5, 2e5)
+    ),
+    "BipedalWalker-v3": dict(
+        budget=2e6, threshold=300, max_return=(228, 237, 190, 3, 104), to_threshold=(2e6, 2e6, 5e6, _INF, _INF)
+    ),
+    "Swimmer-v4": dict(
+        budget=5e5, threshold=360, max_return=(281, 315, 273, 345, 15), to_threshold=(4e5, 3e5, 7e5, _INF, _INF)
+    ),
+    "HalfCheetah-v4": dict(
+        budget=3e6, threshold=4800, max_return=(4873, 4705, 4623, 677, 4296), to_threshold=(2e6, 1e6, 2e6, _INF, 2e6)
+    ),
+    "Hopper-v4": dict(
+        budget=1e6, threshold=3000, max_return=(2594, 2913, 2721, 1128, 2292), to_threshold=(4e5, 3e5, 1e6, _INF, 1e6)
+    ),
+    "Walker2d-v4": dict(
+        budget=2e6, threshold=3000, max_return=(1924, 2359, 2545, 1296, 2288), to_threshold=(6e6, 9e5, 1e6, _INF, 2e6)
+    ),
+    "Ant-v4": dict(
+        budget=1e7, threshold=5000, max_return=(2647, 2819, 2684, 994, 2457), to_threshold=(3e7, 3e7, 2e7, _INF, _INF)
+    ),
+    "Humanoid-v4": dict(
+        budget=1e7, threshold=6000, max_return=(821, None, 830, 955, 1574), to_threshold=(_INF, None, 5e7, _INF, _INF)
+    ),
+}
+_COLUMNS = ("csa_es", "cma_es", "sep_cma_es", "ars_v1", "ars_v2")
+SUMMARY_FIELDS = [
+    "env", "algo", "n_seeds", "budget", "max_return_mean", "max_return_std", "max_return_best_candidate_mean",
+    "paper_max_return", "threshold", "timesteps_to_threshold_min", "paper_timesteps_to_threshold",
+]  # fmt: skip
+
+
+def paper_value(env: str, algo: str, key: str) -> float | None:
+    row = PAPER.get(env)
+    return None if row is None or algo not in _COLUMNS else row[key][_COLUMNS.index(algo)]
+
+
+@dataclass
+class Run:
+    algo: str
+    env: str
+    seed: int
+    budget: int
+    folder: Path
+
+    @property
+    def done_file(self) -> Path:
+        return self.folder / "done.json"
+
+
+def plan(algos: list[str], envs: list[str], seeds: int, budget_scale: float, log_folder: Path) -> list[Run]:
+    runs = []
+    for env in envs:
+        budget = PAPER[env]["budget"] if env in PAPER else None
+        if budget is None:
+            raise ValueError(f"unknown env {env!r}; known: {sorted(PAPER)}")
+        for algo in algos:
+            if algo not in ALGORITHMS:
+                raise ValueError(f"unknown algo {algo!r}; choose from {sorted(ALGORITHMS)}")
+            for seed in range(seeds):
+                folder = log_folder / algo / env.replace("/", "-") / f"seed_{seed}"
+                runs.append(Run(algo, env, seed, max(1, int(budget * budget_scale)), folder))
+    return runs
+
+
+def _command(run: Run, n_evaluations: int, eval_episodes: int) -> list[str]:
+    zoo_algo, conf = ALGORITHMS[run.algo]
+    cmd = [sys.executable, "-m", "rl_zoo3.train", "--algo", zoo_algo, "--env", run.env, "--seed", str(run.seed),
+           "-n", str(run.budget), "-f", str(run.folder), "--eval-freq", str(max(1, run.budget // n_evaluations)),
+           "--eval-episodes", str(eval_episodes), "--n-eval-envs", "1", "--log-interval", "-1"]  # fmt: skip
+    if conf is not None:
+        cmd += ["-conf", str(hyperparams_dir() / conf)]
+    return cmd
+
+
+def execute(run: Run, n_evaluations: int, eval_episodes: int) -> tuple[Run, bool, float]:
+    """Train one run from scratch (a folder left by a killed run is removed first)."""
+    if run.folder.exists():
+        shutil.rmtree(run.folder)
+    run.folder.mkdir(parents=True)
+    start = time.time()
+    env = dict(os.environ, PYTHONWARNINGS="ignore", OMP_NUM_THREADS="1", MKL_NUM_THREADS="1", OPENBLAS_NUM_THREADS="1")
+    with open(run.folder / "train.log", "w") as log:
+        code = subprocess.call(_command(run, n_evaluations, eval_episodes), stdout=log, stderr=subprocess.STDOUT, env=env)
+    seconds = time.time() - start
+    if code == 0:
+        run.done_file.write_text(json.dumps({"algo": run.algo, "env": run.env, "seed": run.seed, "budget": run.budget,
+                                             "seconds": seconds}))  # fmt: skip
+    return run, code == 0, seconds
+
+
+def cmd_run(args: argparse.Namespace) -> int:
+    runs = plan(args.algos, args.envs, args.seeds, args.budget_scale, Path(args.log_folder))
+    todo = [r for r in runs if not r.done_file.exists()]
+    print(f"{len(runs)} runs, {len(runs) - len(todo)} already done, {len(todo)} to do with {args.jobs} jobs", flush=True)
+    failed = 0
+    with ThreadPoolExecutor(max_workers=args.jobs) as pool:
+        futures = [pool.submit(execute, r, args.n_evaluations, args.eval_episodes) for r in todo]
+        for i, future in enumerate(futures, 1):
+            run, ok, seconds = future.result()
+            failed += not ok
+            status = "done" if ok else f"FAILED (see {run.folder / 'train.log'})"
+            print(f"[{i}/{len(todo)}] {run.algo} {run.env} seed {run.seed}: {status} in {seconds:.0f} s", flush=True)
+    return 1 if failed else 0
+
+
+# ---------------------------------------------------------------------------------------------- report
+def load_evaluations(log_folder: Path) -> list[dict]:
+    """One row per (run, evaluation): algo, env, seed, budget, timesteps, median, mean of the test returns."""
+    rows = []
+    for done in sorted(log_folder.glob("*/*/seed_*/done.json")):
+        meta = json.loads(done.read_text())
+        for npz in done.parent.glob("**/evaluations.npz"):
+            data = np.load(npz)
+            for t, results in zip(data["timesteps"], data["results"], strict=True):
+                rows.append(dict(meta, timesteps=int(t), median=float(np.median(results)), mean=float(np.mean(results))))
+    return rows
+
+
+def summarize(rows: list[dict]) -> list[dict]:
+    by_key: dict[tuple[str, str], dict[int, list[dict]]] = {}
+    for row in rows:
+        by_key.setdefault((row["env"], row["algo"]), {}).setdefault(row["seed"], []).append(row)
+    summary = []
+    for (env, algo), seeds in sorted(by_key.items()):
+        threshold = PAPER.get(env, {}).get("threshold")
+        max_returns, firsts = [], []
+        for evals in seeds.values():
+            evals.sort(key=lambda r: r["timesteps"])
+            max_returns.append(max(r["median"] for r in evals))
+            reached = [r["timesteps"] for r in evals if threshold is not None and r["median"] >= threshold]
+            firsts.append(reached[0] if reached else math.inf)
+        summary.append({
+            "env": env, "algo": algo, "n_seeds": len(seeds), "budget": max(r["budget"] for e in seeds.values() for r in e),
+            "max_return_mean": float(np.mean(max_returns)), "max_return_std": float(np.std(max_returns)),
+            "max_return_best_candidate_mean": "",  # the paper's variant needs best-candidate evaluations (not recorded yet)
+            "paper_max_return": paper_value(env, algo, "max_return"), "threshold": threshold,
+            "timesteps_to_threshold_min": min(firsts), "paper_timesteps_to_threshold": paper_value(env, algo, "to_threshold"),
+        })  # fmt: skip
+    return summary
+
+
+def _fmt(value: object) -> str:
+    if value is None or value == "":
+        return "-"
+    if isinstance(value, float):
+        if math.isinf(value):
+            return "inf"
+        return f"{value:.3g}" if abs(value) >= 1e5 else f"{value:.0f}"
+    return str(value)
+
+
+def plot_curves(rows: list[dict], out: Path) -> list[Path]:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    written = []
+    for env in sorted({r["env"] for r in rows}):
+        fig, ax = plt.subplots(figsize=(6, 4))
+        for algo in sorted({r["algo"] for r in rows if r["env"] == env}):
+            seeds: dict[int, dict[int, float]] = {}
+            for r in rows:
+                if r["env"] == env and r["algo"] == algo:
+                    seeds.setdefault(r["seed"], {})[r["timesteps"]] = r["median"]
+            grid = sorted(set.intersection(*(set(s) for s in seeds.values())))
+            if not grid:
+                continue
+            curves = np.array([[s[t] for t in grid] for s in seeds.values()])
+            median, std = np.median(curves, axis=0), np.std(curves, axis=0)
+            (line,) = ax.plot(grid, median, label=f"{PAPER_LABELS.get(algo, algo)} ({len(seeds)} seeds)")
+            ax.fill_between(grid, median - std, median + std, color=line.get_color(), alpha=0.2)
+        ax.set_title(env)
+        ax.set_xlabel("timesteps")
+        ax.set_ylabel("episodic return (median of test episodes)")
+        ax.legend(fontsize=8)
+        fig.tight_layout()
+        path = out / f"curves_{env.replace('/', '-')}.png"
+        fig.savefig(path, dpi=110)
+        plt.close(fig)
+        written.append(path)
+    return written
+
+
+def write_readme(summary: list[dict], out: Path, figures: list[Path]) -> None:
+    lines = ["# Results: sb3-es against the paper", "",
+             "Generated by `python -m sb3_es.benchmark report` from the runs in `evaluations.csv`.",
+             "Max return per run = maximum over evaluations of the median test return; the table shows mean (std) "
+             "over seeds and the paper's value (Table \"stats\", mean of 5 trials). Timesteps to threshold = lowest over "
+             "seeds of the first evaluation whose median reaches the threshold (paper: Table \"stats2\").", "",
+             "| env | algo | seeds | budget | max return | paper | threshold | timesteps to threshold | paper |",
+             "|---|---|---|---|---|---|---|---|---|"]  # fmt: skip
+    for row in summary:
+        cells = [
+            row["env"],
+            PAPER_LABELS.get(row["algo"], row["algo"]),
+            str(row["n_seeds"]),
+            _fmt(float(row["budget"])),
+            f"{_fmt(row['max_return_mean'])} ({_fmt(row['max_return_std'])})",
+            _fmt(row["paper_max_return"]),
+            _fmt(row["threshold"]),
+            _fmt(row["timesteps_to_threshold_min"]),
+            _fmt(row["paper_timesteps_to_threshold"]),
+        ]
+        lines.append("| " + " | ".join(cells) + " |")
+    lines += ["", "## Curves", ""] + [f"![{p.stem}]({p.name})" for p in figures]
+    notes = out / "NOTES.md"
+    if notes.exists():
+        lines += ["", notes.read_text()]
+    (out / "README.md").write_text("\n".join(lines) + "\n")
+
+
+def cmd_report(args: argparse.Namespace) -> int:
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    rows = load_evaluations(Path(args.log_folder)) if args.log_folder else []
+    evaluations_csv = out / "evaluations.csv"
+    if rows:
+        with open(evaluations_csv, "w", newline="") as f:
+            writer = csv.DictWriter(f, fieldnames=list(rows[0]))
+            writer.writeheader()
+            writer.writerows(rows)
+    elif evaluations_csv.exists():  # regenerate from the committed compact data, without the logs
+        with open(evaluations_csv) as f:
+            rows = [dict(r, seed=int(r["seed"]), budget=float(r["budget"]), timesteps=int(r["timesteps"]),
+                         median=float(r["median"]), mean=float(r["mean"])) for r in csv.DictReader(f)]  # fmt: skip
+    if not rows:
+        print(f"no finished runs under {args.log_folder} and no {evaluations_csv}", file=sys.stderr)
+        return 1
+    summary = summarize(rows)
+    with open(out / "summary.csv", "w", newline="") as f:
+        writer = csv.DictWriter(f, fieldnames=SUMMARY_FIELDS)
+        writer.writeheader()
+        writer.writerows(summary)
+    figures = plot_curves(rows, out)
+    write_readme(summary, out, figures)
+    print(f"wrote {out / 'summary.csv'}, {evaluations_csv}, {out / 'README.md'} and {len(figures)} figures")
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="python -m sb3_es.benchmark", description=__doc__,
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)  # fmt: skip
+    sub = parser.add_subparsers(dest="command", required=True)
+    run = sub.add_parser("run", help="train (algo, env, seed) runs with rl-zoo3")
+    run.add_argument("--algos", nargs="+", default=list(_COLUMNS), choices=sorted(ALGORITHMS))
+    run.add_argument("--envs", nargs="+", default=["CartPole-v1"], help=f"from {sorted(PAPER)}")
+    run.add_argument("--seeds", type=int, default=5, help="seeds 0 .. N-1")
+    run.add_argument("--jobs", type=int, default=2, help="runs at the same time")
+    run.add_argument("--budget-scale", type=float, default=1.0, help="multiply every paper budget (quick looks)")
+    run.add_argument("--n-evaluations", type=int, default=50, help="evaluations per run")
+    run.add_argument("--eval-episodes", type=int, default=10, help="test episodes per evaluation (paper's code: 10)")
+    run.add_argument("--log-folder", default="logs/benchmark")
+    report = sub.add_parser("report", help="write summary.csv, README.md and curves")
+    report.add_argument("--log-folder", default="logs/benchmark")
+    report.add_argument("--out", default="docs/results")
+    args = parser.parse_args(argv)
+    return cmd_run(args) if args.command == "run" else cmd_report(args)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,51 @@
+"""The results harness: a tiny `run` on CartPole-v1 for two algos and two seeds, then `report`."""
+
+import csv
+import json
+import subprocess
+import sys
+
+import pytest
+
+pytest.importorskip("rl_zoo3")
+
+from sb3_es.benchmark import SUMMARY_FIELDS, main
+
+
+def test_run_then_report(tmp_path, capsys):
+    logs, out = tmp_path / "logs", tmp_path / "results"
+    args = ["run", "--algos", "csa_es", "ars_v1", "--envs", "CartPole-v1", "--seeds", "2", "--jobs", "2",
+            "--budget-scale", "0.004", "--n-evaluations", "2", "--eval-episodes", "3", "--log-folder", str(logs)]  # fmt: skip
+    assert main(args) == 0
+    done = sorted(logs.glob("*/*/seed_*/done.json"))
+    assert len(done) == 4 and json.loads(done[0].read_text())["budget"] == 2000
+    assert list(logs.glob("csa_es/CartPole-v1/seed_0/csa_es/CartPole-v1_1/evaluations.npz"))
+
+    # resumable: finished runs are skipped; a run killed half-way (no done.json) starts again
+    (logs / "csa_es" / "CartPole-v1" / "seed_1" / "done.json").unlink()
+    capsys.readouterr()
+    assert main(args) == 0
+    assert "4 runs, 3 already done, 1 to do" in capsys.readouterr().out
+    assert (logs / "csa_es" / "CartPole-v1" / "seed_1" / "done.json").exists()
+
+    assert main(["report", "--log-folder", str(logs), "--out", str(out)]) == 0
+    with open(out / "summary.csv") as f:
+        rows = list(csv.DictReader(f))
+    assert list(rows[0]) == SUMMARY_FIELDS
+    assert {r["algo"] for r in rows} == {"csa_es", "ars_v1"}
+    assert all(r["n_seeds"] == "2" and r["env"] == "CartPole-v1" and r["threshold"] == "475" for r in rows)
+    assert all(float(r["max_return_mean"]) > 0 for r in rows)
+    assert (out / "curves_CartPole-v1.png").stat().st_size > 1000
+    assert "CSA-ES" in (out / "README.md").read_text()
+
+    # the report can be regenerated from the committed compact CSV alone
+    (out / "summary.csv").unlink()
+    assert main(["report", "--log-folder", str(tmp_path / "nothing"), "--out", str(out)]) == 0
+    assert (out / "summary.csv").exists()
+
+
+def test_cli_rejects_unknown_names(tmp_path):
+    proc = subprocess.run([sys.executable, "-m", "sb3_es.benchmark", "run", "--algos", "ppo"], capture_output=True, text=True)
+    assert proc.returncode == 2 and "invalid choice: 'ppo'" in proc.stderr
+    with pytest.raises(ValueError, match="unknown env 'Pong'"):
+        main(["run", "--envs", "Pong", "--log-folder", str(tmp_path)])
