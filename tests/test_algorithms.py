@@ -18,7 +18,7 @@ from stable_baselines3.common.callbacks import (
 from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.evaluation import evaluate_policy
 from stable_baselines3.common.logger import configure
-from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
+from stable_baselines3.common.vec_env import VecNormalize
 
 from sb3_es import CMAES, CSAES, SepCMAES
 from sb3_es.common.evaluation import RolloutResult, evaluate_candidates
@@ -321,4 +321,3 @@ def test_load_with_mismatched_env(tmp_path):
         CSAES.load(tmp_path / "m", env=gym.make("Acrobot-v1"))
     with pytest.raises(ValueError, match="state is of strategy"):
         CMAES.load(tmp_path / "m")
-    DummyVecEnv  # noqa: B018 (imported for users of this test module)
