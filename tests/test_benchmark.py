@@ -9,7 +9,7 @@ import pytest
 
 pytest.importorskip("rl_zoo3")
 
-from sb3_es.benchmark import SUMMARY_FIELDS, main
+from sb3_es.benchmark import SUMMARY_FIELDS, main, plot_curves
 
 
 def test_run_then_report(tmp_path, capsys):
@@ -49,3 +49,10 @@ def test_cli_rejects_unknown_names(tmp_path):
     assert proc.returncode == 2 and "invalid choice: 'ppo'" in proc.stderr
     with pytest.raises(ValueError, match="unknown env 'Pong'"):
         main(["run", "--envs", "Pong", "--log-folder", str(tmp_path)])
+
+
+def test_curves_interpolate_seeds_evaluated_at_different_timesteps(tmp_path):
+    rows = [dict(env="Hopper-v4", algo=algo, seed=seed, timesteps=t + seed * 7, median=float(t) / 10)
+            for algo in ("csa_es", "cma_es") for seed in range(3) for t in range(1000, 11000, 1000)]  # fmt: skip
+    written = plot_curves(rows, tmp_path)
+    assert written == {tmp_path / "curves_Hopper-v4.png": 2}
