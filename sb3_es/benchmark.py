@@ -21,12 +21,14 @@ import shutil
 import subprocess
 import sys
 import time
+from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
+from sb3_es.common.callbacks import EVALUATIONS_FILE, geometric_schedule
 from sb3_es.zoo import ZOO_ALGOS, hyperparams_dir
 
 #: label -> (rl-zoo3 algo, config file or None for our default YAML)
@@ -76,7 +78,8 @@ PAPER: dict[str, dict] = {
 _COLUMNS = ("csa_es", "cma_es", "sep_cma_es", "ars_v1", "ars_v2")
 SUMMARY_FIELDS = [
     "env", "algo", "n_seeds", "budget", "max_return_mean", "max_return_std", "max_return_best_candidate_mean",
-    "paper_max_return", "threshold", "timesteps_to_threshold_min", "paper_timesteps_to_threshold",
+    "max_return_best_candidate_std", "paper_max_return", "threshold", "timesteps_to_threshold_min",
+    "timesteps_to_threshold_best_candidate_min", "paper_timesteps_to_threshold",
 ]  # fmt: skip
 
 
@@ -114,10 +117,16 @@ def plan(algos: list[str], envs: list[str], seeds: int, budget_scale: float, log
 
 
 def _command(run: Run, n_evaluations: int, eval_episodes: int) -> list[str]:
+    """rl-zoo3's own EvalCallback is off (it counts callback calls, not timesteps); our ScheduledEvalCallback
+    tests the mean policy and, for an ES, the best candidate on the same episodes at ``geometric_schedule``."""
     zoo_algo, conf = ALGORITHMS[run.algo]
+    callback = {"sb3_es.common.callbacks.ScheduledEvalCallback": {
+        "eval_timesteps": geometric_schedule(run.budget, n_evaluations, first=min(1000, run.budget)),
+        "log_path": str(run.folder), "n_eval_episodes": eval_episodes, "seed": 1000 * (run.seed + 1),
+    }}  # fmt: skip
     cmd = [sys.executable, "-m", "rl_zoo3.train", "--algo", zoo_algo, "--env", run.env, "--seed", str(run.seed),
-           "-n", str(run.budget), "-f", str(run.folder), "--eval-freq", str(max(1, run.budget // n_evaluations)),
-           "--eval-episodes", str(eval_episodes), "--n-eval-envs", "1", "--log-interval", "-1"]  # fmt: skip
+           "-n", str(run.budget), "-f", str(run.folder), "--eval-freq", "-1", "--log-interval", "-1",
+           "-params", f"callback:{[callback]!r}"]  # fmt: skip
     if conf is not None:
         cmd += ["-conf", str(hyperparams_dir() / conf)]
     return cmd
@@ -156,36 +165,61 @@ def cmd_run(args: argparse.Namespace) -> int:
 
 # ---------------------------------------------------------------------------------------------- report
 def load_evaluations(log_folder: Path) -> list[dict]:
-    """One row per (run, evaluation): algo, env, seed, budget, timesteps, median, mean of the test returns."""
+    """One row per (run, evaluation): algo, env, seed, budget, seconds, timesteps, median and mean of the test
+    returns of the mean policy, and ``candidate_median``: that of the best candidate so far (None without one)."""
     rows = []
     for done in sorted(log_folder.glob("*/*/seed_*/done.json")):
         meta = json.loads(done.read_text())
-        for npz in done.parent.glob("**/evaluations.npz"):
-            data = np.load(npz)
-            for t, results in zip(data["timesteps"], data["results"], strict=True):
-                rows.append(dict(meta, timesteps=int(t), median=float(np.median(results)), mean=float(np.mean(results))))
+        scheduled = done.parent / EVALUATIONS_FILE
+        data = np.load(scheduled) if scheduled.exists() else None
+        if data is None:  # runs made before ScheduledEvalCallback: rl-zoo3's evaluations.npz of the mean policy
+            found = sorted(done.parent.glob("**/evaluations.npz"))
+            data = np.load(found[0]) if found else None
+        if data is None:
+            continue
+        candidates = data["candidate_results"] if "candidate_results" in data else [None] * len(data["timesteps"])
+        for t, results, c_results in zip(data["timesteps"], data["results"], candidates, strict=True):
+            c_median = None if c_results is None or np.isnan(c_results).all() else float(np.median(c_results))
+            rows.append(dict(meta, timesteps=int(t), median=float(np.median(results)), mean=float(np.mean(results)),
+                             candidate_median=c_median))  # fmt: skip
     return rows
 
 
+def _either(row: dict) -> float:
+    """The better of the mean policy and the best candidate so far (the mean policy alone without candidates)."""
+    candidate = row.get("candidate_median")
+    return row["median"] if candidate is None else max(row["median"], candidate)
+
+
+def _first_reaching(evals: list[dict], threshold: float | None, value: Callable[[dict], float]) -> float:
+    reached = [r["timesteps"] for r in evals if threshold is not None and value(r) >= threshold]
+    return reached[0] if reached else math.inf
+
+
 def summarize(rows: list[dict]) -> list[dict]:
+    """One row per (env, algo). The paper's variant of the max return takes, per evaluation, the better of the
+    mean policy and the best candidate so far; for an algorithm without candidates (ARS) it is the plain one."""
     by_key: dict[tuple[str, str], dict[int, list[dict]]] = {}
     for row in rows:
         by_key.setdefault((row["env"], row["algo"]), {}).setdefault(row["seed"], []).append(row)
     summary = []
     for (env, algo), seeds in sorted(by_key.items()):
         threshold = PAPER.get(env, {}).get("threshold")
-        max_returns, firsts = [], []
+        max_returns, max_either, firsts, firsts_either = [], [], [], []
         for evals in seeds.values():
             evals.sort(key=lambda r: r["timesteps"])
             max_returns.append(max(r["median"] for r in evals))
-            reached = [r["timesteps"] for r in evals if threshold is not None and r["median"] >= threshold]
-            firsts.append(reached[0] if reached else math.inf)
+            max_either.append(max(_either(r) for r in evals))
+            firsts.append(_first_reaching(evals, threshold, lambda r: r["median"]))
+            firsts_either.append(_first_reaching(evals, threshold, _either))
         summary.append({
             "env": env, "algo": algo, "n_seeds": len(seeds), "budget": max(r["budget"] for e in seeds.values() for r in e),
             "max_return_mean": float(np.mean(max_returns)), "max_return_std": float(np.std(max_returns)),
-            "max_return_best_candidate_mean": "",  # the paper's variant needs best-candidate evaluations (not recorded yet)
+            "max_return_best_candidate_mean": float(np.mean(max_either)),
+            "max_return_best_candidate_std": float(np.std(max_either)),
             "paper_max_return": paper_value(env, algo, "max_return"), "threshold": threshold,
-            "timesteps_to_threshold_min": min(firsts), "paper_timesteps_to_threshold": paper_value(env, algo, "to_threshold"),
+            "timesteps_to_threshold_min": min(firsts), "timesteps_to_threshold_best_candidate_min": min(firsts_either),
+            "paper_timesteps_to_threshold": paper_value(env, algo, "to_threshold"),
         })  # fmt: skip
     return summary
 
@@ -280,7 +314,9 @@ def cmd_report(args: argparse.Namespace) -> int:
     elif evaluations_csv.exists():  # regenerate from the committed compact data, without the logs
         with open(evaluations_csv) as f:
             rows = [dict(r, seed=int(r["seed"]), budget=float(r["budget"]), timesteps=int(r["timesteps"]),
-                         median=float(r["median"]), mean=float(r["mean"])) for r in csv.DictReader(f)]  # fmt: skip
+                         median=float(r["median"]), mean=float(r["mean"]),
+                         candidate_median=float(r["candidate_median"]) if r.get("candidate_median") else None)
+                    for r in csv.DictReader(f)]  # fmt: skip
     if not rows:
         print(f"no finished runs under {args.log_folder} and no {evaluations_csv}", file=sys.stderr)
         return 1

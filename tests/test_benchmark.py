@@ -5,11 +5,13 @@ import json
 import subprocess
 import sys
 
+import numpy as np
 import pytest
 
 pytest.importorskip("rl_zoo3")
 
 from sb3_es.benchmark import SUMMARY_FIELDS, main, plot_curves
+from sb3_es.common.callbacks import EVALUATIONS_FILE
 
 
 def test_run_then_report(tmp_path, capsys):
@@ -19,7 +21,10 @@ def test_run_then_report(tmp_path, capsys):
     assert main(args) == 0
     done = sorted(logs.glob("*/*/seed_*/done.json"))
     assert len(done) == 4 and json.loads(done[0].read_text())["budget"] == 2000
-    assert list(logs.glob("csa_es/CartPole-v1/seed_0/csa_es/CartPole-v1_1/evaluations.npz"))
+    assert list(logs.glob("csa_es/CartPole-v1/seed_0/csa_es/CartPole-v1_1/CartPole-v1/config.yml"))  # an ordinary zoo folder
+    es_evals = np.load(logs / "csa_es" / "CartPole-v1" / "seed_0" / EVALUATIONS_FILE)
+    assert es_evals["results"].shape == es_evals["candidate_results"].shape == (2, 3)  # at 1000 and 2000 steps
+    assert "candidate_results" not in np.load(logs / "ars_v1" / "CartPole-v1" / "seed_0" / EVALUATIONS_FILE)
 
     # resumable: finished runs are skipped; a run killed half-way (no done.json) starts again
     (logs / "csa_es" / "CartPole-v1" / "seed_1" / "done.json").unlink()
@@ -34,7 +39,9 @@ def test_run_then_report(tmp_path, capsys):
     assert list(rows[0]) == SUMMARY_FIELDS
     assert {r["algo"] for r in rows} == {"csa_es", "ars_v1"}
     assert all(r["n_seeds"] == "2" and r["env"] == "CartPole-v1" and r["threshold"] == "475" for r in rows)
-    assert all(float(r["max_return_mean"]) > 0 for r in rows)
+    assert all(0 < float(r["max_return_mean"]) <= float(r["max_return_best_candidate_mean"]) for r in rows)
+    ars = next(r for r in rows if r["algo"] == "ars_v1")  # no candidates: the paper's variant is the plain max
+    assert ars["max_return_best_candidate_mean"] == ars["max_return_mean"]
     assert (out / "curves_CartPole-v1.png").stat().st_size > 1000
     assert "CSA-ES" in (out / "README.md").read_text()
 

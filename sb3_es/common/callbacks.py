@@ -1,0 +1,173 @@
+"""Callbacks for evaluating ES (and other) models the way the paper reports them.
+
+:class:`ScheduledEvalCallback` tests the model at given *timesteps* (not every so many callback calls:
+an ES calls ``on_step`` once per VecEnv step of a whole population, ARS once per candidate step),
+and, for an ES, also tests the best candidate found so far (``model.best_candidate``): the paper's
+"maximum episodic return" takes the better of the two (Table "stats"). Both are tested on the same
+episode seeds. Results are written after every evaluation, so a killed run keeps what it measured.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from collections.abc import Callable, Sequence
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from stable_baselines3.common.callbacks import BaseCallback
+from stable_baselines3.common.evaluation import evaluate_policy
+from stable_baselines3.common.monitor import Monitor
+from stable_baselines3.common.vec_env import DummyVecEnv, VecEnv, VecNormalize, sync_envs_normalization
+
+from sb3_es.common.workers import make_env_factory
+
+#: file written into ``log_path``
+EVALUATIONS_FILE = "scheduled_evaluations.npz"
+
+
+def geometric_schedule(budget: int, n_evaluations: int, first: int = 1000) -> list[int]:
+    """``n_evaluations`` evenly spaced timesteps up to ``budget``, plus halvings of the first spacing
+    down to ``first`` so that early successes are timed within a factor 2 (paper Table "stats2").
+
+    :param budget: training timesteps
+    :param n_evaluations: evenly spaced evaluations (>= 1)
+    :param first: no evaluation before this many timesteps (>= 1)
+    """
+    if n_evaluations < 1 or first < 1 or budget < 1:
+        raise ValueError(f"budget, n_evaluations and first must be >= 1, got {budget}, {n_evaluations}, {first}")
+    step = budget / n_evaluations
+    points = {round(step * k) for k in range(1, n_evaluations + 1)}
+    early = step / 2
+    while early >= first:
+        points.add(round(early))
+        early /= 2
+    return sorted(p for p in points if p >= 1)
+
+
+class ScheduledEvalCallback(BaseCallback):
+    """Evaluate the model (and its best candidate, if it has one) when ``num_timesteps`` passes each
+    entry of ``eval_timesteps``.
+
+    The evaluation env is rebuilt from the training env (``env_factory`` or its gymnasium spec with its
+    recorded wrappers) and, when training uses ``VecNormalize``, normalized with the training statistics
+    (frozen, synced before each evaluation) like SB3's ``EvalCallback``.
+
+    :param eval_timesteps: increasing timesteps at which to evaluate (several passed at once: one evaluation)
+    :param log_path: folder for ``scheduled_evaluations.npz`` (None: not written)
+    :param n_eval_episodes: test episodes per evaluation
+    :param eval_best_candidate: also test ``model.best_candidate`` when the model has one
+    :param deterministic: deterministic actions
+    :param env_factory: callable returning the evaluation env (default: rebuilt from the training env)
+    :param seed: seed of the evaluation episodes (evaluation k resets with ``seed + k``)
+    :param verbose: 1 prints each evaluation
+    """
+
+    def __init__(
+        self,
+        eval_timesteps: Sequence[int],
+        log_path: str | None = None,
+        n_eval_episodes: int = 10,
+        eval_best_candidate: bool = True,
+        deterministic: bool = True,
+        env_factory: Callable[[], gym.Env] | None = None,
+        seed: int = 0,
+        verbose: int = 0,
+    ):
+        super().__init__(verbose)
+        points = [int(t) for t in eval_timesteps]
+        if not points or any(t < 1 for t in points) or points != sorted(set(points)):
+            raise ValueError(f"eval_timesteps must be strictly increasing ints >= 1 (at least one), got {eval_timesteps!r}")
+        if not isinstance(n_eval_episodes, int) or n_eval_episodes < 1:
+            raise ValueError(f"n_eval_episodes must be an int >= 1, got {n_eval_episodes!r}")
+        self.eval_timesteps = points
+        self.log_path = log_path
+        self.n_eval_episodes = n_eval_episodes
+        self.eval_best_candidate = eval_best_candidate
+        self.deterministic = deterministic
+        self.env_factory = env_factory
+        self.seed = seed
+        self._next = 0
+        self.eval_env: VecEnv | None = None
+        self.timesteps: list[int] = []
+        self.results: list[list[float]] = []
+        self.ep_lengths: list[list[int]] = []
+        self.candidate_results: list[list[float]] = []
+        self.candidate_ep_lengths: list[list[int]] = []
+
+    def _init_callback(self) -> None:
+        self._build_eval_env()
+        if self.log_path is not None:
+            os.makedirs(self.log_path, exist_ok=True)
+
+    def _build_eval_env(self) -> None:
+        factory = make_env_factory(self.training_env, self.env_factory)
+        eval_env: VecEnv = DummyVecEnv([lambda: Monitor(factory())])
+        train_norm = self.model.get_vec_normalize_env()
+        if train_norm is not None:
+            eval_env = VecNormalize(
+                eval_env, training=False, norm_obs=train_norm.norm_obs, norm_reward=False,
+                clip_obs=train_norm.clip_obs, gamma=train_norm.gamma, epsilon=train_norm.epsilon,
+            )  # fmt: skip
+        self.eval_env = eval_env
+
+    def _on_step(self) -> bool:
+        if self._next < len(self.eval_timesteps) and self.num_timesteps >= self.eval_timesteps[self._next]:
+            while self._next < len(self.eval_timesteps) and self.num_timesteps >= self.eval_timesteps[self._next]:
+                self._next += 1
+            self.evaluate()
+        return True
+
+    def _test(self, policy: Any, seed: int) -> tuple[list[float], list[int]]:
+        assert self.eval_env is not None
+        self.eval_env.seed(seed)
+        returns, lengths = evaluate_policy(
+            policy, self.eval_env, n_eval_episodes=self.n_eval_episodes, deterministic=self.deterministic,
+            return_episode_rewards=True, warn=False,
+        )  # fmt: skip
+        return [float(r) for r in returns], [int(n) for n in lengths]  # type: ignore[union-attr]
+
+    def evaluate(self) -> None:
+        """Test the model now (and its best candidate), record, log and write the results."""
+        if getattr(self, "model", None) is None:
+            raise RuntimeError("ScheduledEvalCallback.evaluate() needs a model: pass the callback to model.learn() first")
+        if self.eval_env is None:  # closed at the end of training: evaluating after learn() is allowed
+            self._build_eval_env()
+        assert self.eval_env is not None
+        if isinstance(self.eval_env, VecNormalize):
+            sync_envs_normalization(self.training_env, self.eval_env)
+        seed = self.seed + len(self.timesteps)
+        returns, lengths = self._test(self.model, seed)
+        self.timesteps.append(self.num_timesteps)
+        self.results.append(returns)
+        self.ep_lengths.append(lengths)
+        self.logger.record("scheduled_eval/median_return", float(np.median(returns)))
+        self.logger.record("scheduled_eval/mean_return", float(np.mean(returns)))
+        message = f"eval at {self.num_timesteps} steps: median {np.median(returns):.2f}"
+        if self.eval_best_candidate and hasattr(self.model, "best_candidate"):
+            candidate = self.model.best_candidate
+            if candidate is None:  # no generation finished yet: nothing to test, keep the rows aligned
+                c_returns, c_lengths = [math.nan] * self.n_eval_episodes, [0] * self.n_eval_episodes
+            else:
+                c_returns, c_lengths = self._test(self.model.policy_from_weights(candidate), seed)  # type: ignore[attr-defined]
+                self.logger.record("scheduled_eval/best_candidate_median_return", float(np.median(c_returns)))
+                message += f", best candidate {np.median(c_returns):.2f}"
+            self.candidate_results.append(c_returns)
+            self.candidate_ep_lengths.append(c_lengths)
+        if self.verbose >= 1:
+            print(message)
+        if self.log_path is not None:
+            arrays: dict[str, np.ndarray] = {
+                "timesteps": np.asarray(self.timesteps), "results": np.asarray(self.results),
+                "ep_lengths": np.asarray(self.ep_lengths),
+            }  # fmt: skip
+            if self.candidate_results:
+                arrays["candidate_results"] = np.asarray(self.candidate_results)
+                arrays["candidate_ep_lengths"] = np.asarray(self.candidate_ep_lengths)
+            np.savez(os.path.join(self.log_path, EVALUATIONS_FILE), **arrays)
+
+    def _on_training_end(self) -> None:
+        if self.eval_env is not None:
+            self.eval_env.close()
+            self.eval_env = None
