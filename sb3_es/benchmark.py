@@ -75,6 +75,17 @@ PAPER: dict[str, dict] = {
         budget=1e7, threshold=6000, max_return=(821, None, 830, 955, 1574), to_threshold=(_INF, None, 5e7, _INF, _INF)
     ),
 }
+#: the paper's Table "atari" (average maximum score per trial, from RAM): no threshold; the ES were trained for
+#: 20,000 episodes there, our YAML uses the 2e7 steps the paper gave DQN as the step budget.
+_ATARI = {
+    "Atlantis": (84690, 87100, 88580, 53880, 61930), "BeamRider": (2215, 1967, 2222, 1190, 1152),
+    "Boxing": (96.0, 96.8, 95.1, 62.6, 83.2), "CrazyClimber": (36170, 29290, 32940, 8020, 20070),
+    "Enduro": (65.1, 58.9, 69.0, 104.2, 83.5), "Pong": (5.7, 7.4, 7.1, -13.9, -11.5),
+    "Qbert": (7355, 5732, 7385, 760, 3390), "Seaquest": (959, 948, 954, 526, 814),
+    "SpaceInvaders": (1640, 1972, 1488, 432, 914),
+}  # fmt: skip
+PAPER.update({f"ALE/{game}-v5": dict(budget=2e7, threshold=None, max_return=scores, to_threshold=(None,) * 5)
+              for game, scores in _ATARI.items()})  # fmt: skip
 _COLUMNS = ("csa_es", "cma_es", "sep_cma_es", "ars_v1", "ars_v2")
 SUMMARY_FIELDS = [
     "env", "algo", "n_seeds", "budget", "max_return_mean", "max_return_std", "max_return_best_candidate_mean",
@@ -116,7 +127,7 @@ def plan(algos: list[str], envs: list[str], seeds: int, budget_scale: float, log
     return runs
 
 
-def _command(run: Run, n_evaluations: int, eval_episodes: int) -> list[str]:
+def _command(run: Run, n_evaluations: int, eval_episodes: int, params: list[str] | None = None) -> list[str]:
     """rl-zoo3's own EvalCallback is off (it counts callback calls, not timesteps); our ScheduledEvalCallback
     tests the mean policy and, for an ES, the best candidate on the same episodes at ``geometric_schedule``."""
     zoo_algo, conf = ALGORITHMS[run.algo]
@@ -126,13 +137,13 @@ def _command(run: Run, n_evaluations: int, eval_episodes: int) -> list[str]:
     }}  # fmt: skip
     cmd = [sys.executable, "-m", "rl_zoo3.train", "--algo", zoo_algo, "--env", run.env, "--seed", str(run.seed),
            "-n", str(run.budget), "-f", str(run.folder), "--eval-freq", "-1", "--log-interval", "-1",
-           "-params", f"callback:{[callback]!r}"]  # fmt: skip
+           "-params", f"callback:{[callback]!r}", *(params or [])]  # fmt: skip
     if conf is not None:
         cmd += ["-conf", str(hyperparams_dir() / conf)]
     return cmd
 
 
-def execute(run: Run, n_evaluations: int, eval_episodes: int) -> tuple[Run, bool, float]:
+def execute(run: Run, n_evaluations: int, eval_episodes: int, params: list[str] | None = None) -> tuple[Run, bool, float]:
     """Train one run from scratch (a folder left by a killed run is removed first)."""
     if run.folder.exists():
         shutil.rmtree(run.folder)
@@ -140,7 +151,8 @@ def execute(run: Run, n_evaluations: int, eval_episodes: int) -> tuple[Run, bool
     start = time.time()
     env = dict(os.environ, PYTHONWARNINGS="ignore", OMP_NUM_THREADS="1", MKL_NUM_THREADS="1", OPENBLAS_NUM_THREADS="1")
     with open(run.folder / "train.log", "w") as log:
-        code = subprocess.call(_command(run, n_evaluations, eval_episodes), stdout=log, stderr=subprocess.STDOUT, env=env)
+        command = _command(run, n_evaluations, eval_episodes, params)
+        code = subprocess.call(command, stdout=log, stderr=subprocess.STDOUT, env=env)
     seconds = time.time() - start
     if code == 0:
         run.done_file.write_text(json.dumps({"algo": run.algo, "env": run.env, "seed": run.seed, "budget": run.budget,
@@ -154,7 +166,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     print(f"{len(runs)} runs, {len(runs) - len(todo)} already done, {len(todo)} to do with {args.jobs} jobs", flush=True)
     failed = 0
     with ThreadPoolExecutor(max_workers=args.jobs) as pool:
-        futures = [pool.submit(execute, r, args.n_evaluations, args.eval_episodes) for r in todo]
+        futures = [pool.submit(execute, r, args.n_evaluations, args.eval_episodes, args.params) for r in todo]
         for i, future in enumerate(futures, 1):
             run, ok, seconds = future.result()
             failed += not ok
@@ -273,26 +285,53 @@ def plot_curves(rows: list[dict], out: Path) -> dict[Path, int]:
     return written
 
 
+def _gap(row: dict) -> str:
+    """Our paper-metric max return relative to the paper's (only at the paper's budget)."""
+    paper, budget = row["paper_max_return"], PAPER.get(row["env"], {}).get("budget")
+    if paper in (None, "") or budget is None or float(row["budget"]) < budget or float(paper) == 0:
+        return "-"
+    return f"{(float(row['max_return_best_candidate_mean']) - float(paper)) / abs(float(paper)):+.0%}"
+
+
+def _budget_cell(row: dict) -> str:
+    budget, paper_budget = float(row["budget"]), PAPER.get(row["env"], {}).get("budget")
+    if paper_budget is not None and budget < paper_budget:
+        return f"{_fmt(budget)} (**reduced**, {budget / paper_budget:.2g}x paper)"
+    return _fmt(budget)
+
+
 def write_readme(summary: list[dict], out: Path, figures: list[Path] | dict[Path, int]) -> None:
     lines = ["# Results: sb3-es against the paper", "",
-             "Generated by `python -m sb3_es.benchmark report` from the runs in `evaluations.csv`.",
-             "Max return per run = maximum over evaluations of the median test return; the table shows mean (std) "
-             "over seeds and the paper's value (Table \"stats\", mean of 5 trials). Timesteps to threshold = lowest over "
-             "seeds of the first evaluation whose median reaches the threshold (paper: Table \"stats2\").", "",
-             "| env | algo | seeds | budget | max return | paper | threshold | timesteps to threshold | paper |",
-             "|---|---|---|---|---|---|---|---|---|"]  # fmt: skip
+             "Generated by `python -m sb3_es.benchmark report` from the runs in `evaluations.csv` "
+             "(how to run it: [../leaderboard.md](../leaderboard.md)).", "",
+             "## Maximum episodic return (paper: Table \"stats\", mean of 5 trials)", "",
+             "Per run, the maximum over evaluations of the median test return of the mean policy, and the paper's "
+             "variant: per evaluation the better of the mean policy and the best candidate so far (the same for ARS, "
+             "which has no candidates). Mean (std) over seeds. \"vs paper\" compares the paper's variant with the "
+             "paper's value, at the paper's budget only.", "",
+             "| env | algo | seeds | budget | max return, mean policy | max return, paper's metric | paper | vs paper |",
+             "|---|---|---|---|---|---|---|---|"]  # fmt: skip
     for row in summary:
         cells = [
-            row["env"],
-            PAPER_LABELS.get(row["algo"], row["algo"]),
-            str(row["n_seeds"]),
-            _fmt(float(row["budget"])),
+            row["env"], PAPER_LABELS.get(row["algo"], row["algo"]), str(row["n_seeds"]), _budget_cell(row),
             f"{_fmt(row['max_return_mean'])} ({_fmt(row['max_return_std'])})",
-            _fmt(row["paper_max_return"]),
-            _fmt(row["threshold"]),
-            _fmt(row["timesteps_to_threshold_min"]),
+            f"{_fmt(row['max_return_best_candidate_mean'])} ({_fmt(row['max_return_best_candidate_std'])})",
+            _fmt(row["paper_max_return"]), _gap(row),
+        ]  # fmt: skip
+        lines.append("| " + " | ".join(cells) + " |")
+    lines += ["", "## Timesteps to the threshold (paper: Table \"stats2\", lowest over trials)", "",
+              "The first evaluation whose median reaches the threshold, lowest over seeds (inf: never). Evaluations "
+              "come at budget/n steps and at halvings of that down to 1000 steps, so early times are within a factor 2.",
+              "", "| env | threshold | algo | mean policy | paper's metric | paper |",
+              "|---|---|---|---|---|---|"]  # fmt: skip
+    for row in summary:
+        if row["threshold"] in (None, ""):
+            continue
+        cells = [
+            row["env"], _fmt(row["threshold"]), PAPER_LABELS.get(row["algo"], row["algo"]),
+            _fmt(row["timesteps_to_threshold_min"]), _fmt(row["timesteps_to_threshold_best_candidate_min"]),
             _fmt(row["paper_timesteps_to_threshold"]),
-        ]
+        ]  # fmt: skip
         lines.append("| " + " | ".join(cells) + " |")
     lines += ["", "## Curves", ""] + [f"![{p.stem}]({p.name})" for p in figures]
     notes = out / "NOTES.md"
@@ -344,6 +383,8 @@ def main(argv: list[str] | None = None) -> int:
     run.add_argument("--n-evaluations", type=int, default=50, help="evaluations per run")
     run.add_argument("--eval-episodes", type=int, default=10, help="test episodes per evaluation (paper's code: 10)")
     run.add_argument("--log-folder", default="logs/benchmark")
+    run.add_argument("--params", nargs="+", default=[], metavar="KEY:VALUE",
+                     help="hyperparameter overrides passed to rl-zoo3's -params (ablations), e.g. sigma0:0.5")  # fmt: skip
     report = sub.add_parser("report", help="write summary.csv, README.md and curves")
     report.add_argument("--log-folder", default="logs/benchmark")
     report.add_argument("--out", default="docs/results")
