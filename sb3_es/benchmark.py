@@ -340,6 +340,26 @@ def write_readme(summary: list[dict], out: Path, figures: list[Path] | dict[Path
     (out / "README.md").write_text("\n".join(lines) + "\n")
 
 
+def headline_table(summary: list[dict]) -> str:
+    """The compact table of the top-level README: paper's metric, mean +- std over seeds, beside the paper's value,
+    for the runs made at the paper's budget."""
+    algos = [a for a in ("csa_es", "sep_cma_es", "cma_es", "ars_v1", "ars_v2") if any(r["algo"] == a for r in summary)]
+    cells = {(r["env"], r["algo"]): r for r in summary if _gap(r) != "-" or r["paper_max_return"] in (None, "")}
+    envs = [e for e in PAPER if any((e, a) in cells for a in algos)]
+    lines = ["| env | " + " | ".join(f"{PAPER_LABELS[a]} | paper" for a in algos) + " |", "|---" * (1 + 2 * len(algos)) + "|"]
+    for env in envs:
+        row = [env]
+        for algo in algos:
+            r = cells.get((env, algo))
+            if r is None:
+                mean = "-"
+            else:
+                mean = f"{_fmt(r['max_return_best_candidate_mean'])} ± {_fmt(r['max_return_best_candidate_std'])}"
+            row += [mean, _fmt(paper_value(env, algo, "max_return"))]
+        lines.append("| " + " | ".join(row) + " |")
+    return "\n".join(lines) + "\n"
+
+
 def cmd_report(args: argparse.Namespace) -> int:
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -366,6 +386,7 @@ def cmd_report(args: argparse.Namespace) -> int:
         writer.writerows(summary)
     figures = plot_curves(rows, out)
     write_readme(summary, out, figures)
+    (out / "headline.md").write_text(headline_table(summary))
     print(f"wrote {out / 'summary.csv'}, {evaluations_csv}, {out / 'README.md'} and {len(figures)} figures")
     return 0
 

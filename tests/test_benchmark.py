@@ -43,7 +43,8 @@ def test_run_then_report(tmp_path, capsys):
     ars = next(r for r in rows if r["algo"] == "ars_v1")  # no candidates: the paper's variant is the plain max
     assert ars["max_return_best_candidate_mean"] == ars["max_return_mean"]
     assert (out / "curves_CartPole-v1.png").stat().st_size > 1000
-    assert "CSA-ES" in (out / "README.md").read_text()
+    assert "CSA-ES" in (out / "README.md").read_text() and "reduced" in (out / "README.md").read_text()
+    assert (out / "headline.md").read_text().startswith("| env | CSA-ES | paper | ARS-V1 | paper |")
 
     # the report can be regenerated from the committed compact CSV alone
     (out / "summary.csv").unlink()
