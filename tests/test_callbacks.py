@@ -29,6 +29,8 @@ def test_rejects_bad_schedule(bad):
 def test_rejects_bad_episode_count():
     with pytest.raises(ValueError, match="n_eval_episodes must be an int >= 1, got 0"):
         ScheduledEvalCallback([10], n_eval_episodes=0)
+    with pytest.raises(ValueError, match=r"n_eval_envs must be an int in \[1, n_eval_episodes=3\], got 4"):
+        ScheduledEvalCallback([10], n_eval_episodes=3, n_eval_envs=4)
 
 
 def test_mean_policy_and_best_candidate_at_the_scheduled_timesteps(tmp_path):
@@ -50,20 +52,20 @@ def test_mean_policy_and_best_candidate_at_the_scheduled_timesteps(tmp_path):
     callback.evaluate()  # now, with the final statistics and candidate
     data = np.load(tmp_path / EVALUATIONS_FILE)
     timesteps = data["timesteps"]
-    eval_env = VecNormalize(DummyVecEnv([lambda: Monitor(gym.make("CartPole-v1"))]), training=False, norm_reward=False)
+    eval_env = VecNormalize(DummyVecEnv([lambda: Monitor(gym.make("CartPole-v1"))] * 3), training=False, norm_reward=False)
     eval_env.obs_rms = env.obs_rms.copy()
-    eval_env.seed(7 + len(timesteps) - 1)
+    eval_env.seed(7 + 1000 * (len(timesteps) - 1))
     returns, _ = evaluate_policy(model.policy_from_weights(model.best_candidate), eval_env, n_eval_episodes=3,
                                  return_episode_rewards=True)  # fmt: skip
     np.testing.assert_allclose(returns, data["candidate_results"][-1])
-    eval_env.seed(7 + len(timesteps) - 1)
+    eval_env.seed(7 + 1000 * (len(timesteps) - 1))
     returns, _ = evaluate_policy(model, eval_env, n_eval_episodes=3, return_episode_rewards=True)
     np.testing.assert_allclose(returns, data["results"][-1])
 
 
 def test_without_best_candidate_and_without_log_path():
     model = SepCMAES("LinearPolicy", "Pendulum-v1", population_size=4, seed=1)
-    callback = ScheduledEvalCallback([400], n_eval_episodes=2, eval_best_candidate=False)
+    callback = ScheduledEvalCallback([400], n_eval_episodes=2, n_eval_envs=1, eval_best_candidate=False)
     model.learn(800, callback=callback)
     assert len(callback.results) == 1 and callback.candidate_results == []
     assert all(r < 0 for r in callback.results[0])  # Pendulum returns are negative

@@ -60,7 +60,10 @@ class ScheduledEvalCallback(BaseCallback):
     :param eval_best_candidate: also test ``model.best_candidate`` when the model has one
     :param deterministic: deterministic actions
     :param env_factory: callable returning the evaluation env (default: rebuilt from the training env)
-    :param seed: seed of the evaluation episodes (evaluation k resets with ``seed + k``)
+    :param n_eval_envs: evaluation envs stepped together (default: ``min(n_eval_episodes, 10)``; one batched
+        ``predict`` per step makes evaluation ~2.5x faster on HalfCheetah than one env); the episodes are spread
+        evenly over them, as in SB3's ``evaluate_policy``
+    :param seed: seed of the evaluation episodes: evaluation k seeds eval env i with ``seed + 1000 k + i``
     :param verbose: 1 prints each evaluation
     """
 
@@ -72,6 +75,7 @@ class ScheduledEvalCallback(BaseCallback):
         eval_best_candidate: bool = True,
         deterministic: bool = True,
         env_factory: Callable[[], gym.Env] | None = None,
+        n_eval_envs: int | None = None,
         seed: int = 0,
         verbose: int = 0,
     ):
@@ -81,6 +85,11 @@ class ScheduledEvalCallback(BaseCallback):
             raise ValueError(f"eval_timesteps must be strictly increasing ints >= 1 (at least one), got {eval_timesteps!r}")
         if not isinstance(n_eval_episodes, int) or n_eval_episodes < 1:
             raise ValueError(f"n_eval_episodes must be an int >= 1, got {n_eval_episodes!r}")
+        if n_eval_envs is None:
+            n_eval_envs = min(n_eval_episodes, 10)
+        if not isinstance(n_eval_envs, int) or not 1 <= n_eval_envs <= n_eval_episodes:
+            raise ValueError(f"n_eval_envs must be an int in [1, n_eval_episodes={n_eval_episodes}], got {n_eval_envs!r}")
+        self.n_eval_envs = n_eval_envs
         self.eval_timesteps = points
         self.log_path = log_path
         self.n_eval_episodes = n_eval_episodes
@@ -103,7 +112,7 @@ class ScheduledEvalCallback(BaseCallback):
 
     def _build_eval_env(self) -> None:
         factory = make_env_factory(self.training_env, self.env_factory)
-        eval_env: VecEnv = DummyVecEnv([lambda: Monitor(factory())])
+        eval_env: VecEnv = DummyVecEnv([lambda: Monitor(factory())] * self.n_eval_envs)
         train_norm = self.model.get_vec_normalize_env()
         if train_norm is not None:
             eval_env = VecNormalize(
@@ -137,7 +146,7 @@ class ScheduledEvalCallback(BaseCallback):
         assert self.eval_env is not None
         if isinstance(self.eval_env, VecNormalize):
             sync_envs_normalization(self.training_env, self.eval_env)
-        seed = self.seed + len(self.timesteps)
+        seed = self.seed + 1000 * len(self.timesteps)
         returns, lengths = self._test(self.model, seed)
         self.timesteps.append(self.num_timesteps)
         self.results.append(returns)
