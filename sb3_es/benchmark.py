@@ -22,7 +22,7 @@ import subprocess
 import sys
 import time
 from collections.abc import Callable
-from concurrent.futures import ThreadPoolExecutor
+from concurrent.futures import ThreadPoolExecutor, as_completed
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -160,14 +160,45 @@ def execute(run: Run, n_evaluations: int, eval_episodes: int, params: list[str] 
     return run, code == 0, seconds
 
 
+def measured_seconds(log_folder: Path, timings_csv: Path | None) -> dict[tuple[str, str], float]:
+    """Seconds per step of budget for each (algo, env), from finished runs in ``log_folder`` and a results CSV."""
+    per_step: dict[tuple[str, str], list[float]] = {}
+    for done in log_folder.glob("*/*/seed_*/done.json"):
+        meta = json.loads(done.read_text())
+        per_step.setdefault((meta["algo"], meta["env"]), []).append(meta["seconds"] / meta["budget"])
+    if timings_csv is not None and timings_csv.exists():
+        with open(timings_csv) as f:
+            runs = {(r["algo"], r["env"], r["seed"]): r for r in csv.DictReader(f) if r.get("seconds")}
+        for r in runs.values():
+            per_step.setdefault((r["algo"], r["env"]), []).append(float(r["seconds"]) / float(r["budget"]))
+    return {key: float(np.mean(values)) for key, values in per_step.items()}
+
+
+def estimate(runs: list[Run], jobs: int, per_step: dict[tuple[str, str], float]) -> tuple[float, list[Run]]:
+    """Estimated wall time (s) of ``runs`` on ``jobs`` parallel jobs (longest first), and the runs without a timing."""
+    known = sorted((per_step[(r.algo, r.env)] * r.budget for r in runs if (r.algo, r.env) in per_step), reverse=True)
+    lanes = [0.0] * max(1, jobs)
+    for seconds in known:
+        lanes[lanes.index(min(lanes))] += seconds
+    return max(lanes), [r for r in runs if (r.algo, r.env) not in per_step]
+
+
 def cmd_run(args: argparse.Namespace) -> int:
     runs = plan(args.algos, args.envs, args.seeds, args.budget_scale, Path(args.log_folder))
     todo = [r for r in runs if not r.done_file.exists()]
     print(f"{len(runs)} runs, {len(runs) - len(todo)} already done, {len(todo)} to do with {args.jobs} jobs", flush=True)
+    per_step = measured_seconds(Path(args.log_folder), Path(args.timings) if args.timings else None)
+    seconds, unknown = estimate(todo, args.jobs, per_step)
+    print(f"estimated wall time {seconds / 60:.0f} min from measured runs"
+          + (f" (+ {len(unknown)} runs never timed: {sorted({(r.algo, r.env) for r in unknown})})" if unknown else ""),
+          flush=True)  # fmt: skip
+    if args.dry_run:
+        return 0
+    todo.sort(key=lambda r: -per_step.get((r.algo, r.env), math.inf) * r.budget)  # longest first: the jobs end together
     failed = 0
     with ThreadPoolExecutor(max_workers=args.jobs) as pool:
         futures = [pool.submit(execute, r, args.n_evaluations, args.eval_episodes, args.params) for r in todo]
-        for i, future in enumerate(futures, 1):
+        for i, future in enumerate(as_completed(futures), 1):
             run, ok, seconds = future.result()
             failed += not ok
             status = "done" if ok else f"FAILED (see {run.folder / 'train.log'})"
@@ -404,6 +435,9 @@ def main(argv: list[str] | None = None) -> int:
     run.add_argument("--n-evaluations", type=int, default=50, help="evaluations per run")
     run.add_argument("--eval-episodes", type=int, default=10, help="test episodes per evaluation (paper's code: 10)")
     run.add_argument("--log-folder", default="logs/benchmark")
+    run.add_argument("--dry-run", action="store_true", help="print the plan and its estimated wall time, run nothing")
+    run.add_argument("--timings", default="docs/results/evaluations.csv",
+                     help="results CSV whose run times (with the log folder's) give the estimate")  # fmt: skip
     run.add_argument("--params", nargs="+", default=[], metavar="KEY:VALUE",
                      help="hyperparameter overrides passed to rl-zoo3's -params (ablations), e.g. sigma0:0.5")  # fmt: skip
     report = sub.add_parser("report", help="write summary.csv, README.md and curves")

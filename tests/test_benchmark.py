@@ -33,6 +33,13 @@ def test_run_then_report(tmp_path, capsys):
     assert "4 runs, 3 already done, 1 to do" in capsys.readouterr().out
     assert (logs / "csa_es" / "CartPole-v1" / "seed_1" / "done.json").exists()
 
+    # --dry-run plans with the measured run times and runs nothing
+    dry = [*args, "--seeds", "3", "--dry-run", "--timings", str(tmp_path / "none.csv")]  # the last --seeds wins
+    assert main(dry) == 0
+    printed = capsys.readouterr().out
+    assert "6 runs, 4 already done, 2 to do" in printed and "estimated wall time" in printed and "never timed" not in printed
+    assert not (logs / "csa_es" / "CartPole-v1" / "seed_2").exists()
+
     assert main(["report", "--log-folder", str(logs), "--out", str(out)]) == 0
     with open(out / "summary.csv") as f:
         rows = list(csv.DictReader(f))
