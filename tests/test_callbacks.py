@@ -74,3 +74,17 @@ def test_without_best_candidate_and_without_log_path():
 def test_evaluate_without_model_is_a_clear_error():
     with pytest.raises(RuntimeError, match=r"pass the callback to model.learn\(\) first"):
         ScheduledEvalCallback([10]).evaluate()
+
+
+def test_continued_training_appends_to_the_recorded_evaluations(tmp_path):
+    model = CSAES("LinearPolicy", "CartPole-v1", population_size=4, seed=0)
+    model.learn(1000, callback=ScheduledEvalCallback([500, 1000, 1500, 2000], log_path=str(tmp_path), n_eval_episodes=2))
+    first = np.load(tmp_path / EVALUATIONS_FILE)["timesteps"]
+    assert len(first) == 2 and first[-1] >= 1000
+    model.save(tmp_path / "model")
+    model = CSAES.load(tmp_path / "model", env=model.get_env())
+    callback = ScheduledEvalCallback([500, 1000, 1500, 2000], log_path=str(tmp_path), n_eval_episodes=2)
+    model.learn(1000, callback=callback, reset_num_timesteps=False)
+    data = np.load(tmp_path / EVALUATIONS_FILE)
+    assert data["timesteps"][:2].tolist() == first.tolist() and len(data["timesteps"]) == 4  # 1500, 2000 added
+    assert data["results"].shape == data["candidate_results"].shape == (4, 2)

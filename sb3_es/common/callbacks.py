@@ -52,7 +52,9 @@ class ScheduledEvalCallback(BaseCallback):
 
     The evaluation env is rebuilt from the training env (``env_factory`` or its gymnasium spec with its
     recorded wrappers) and, when training uses ``VecNormalize``, normalized with the training statistics
-    (frozen, synced before each evaluation) like SB3's ``EvalCallback``.
+    (frozen, synced before each evaluation) like SB3's ``EvalCallback``. When training continues (the model
+    starts with ``num_timesteps > 0``), points already passed are skipped and an existing results file in
+    ``log_path`` is appended to.
 
     :param eval_timesteps: increasing timesteps at which to evaluate (several passed at once: one evaluation)
     :param log_path: folder for ``scheduled_evaluations.npz`` (None: not written)
@@ -107,8 +109,20 @@ class ScheduledEvalCallback(BaseCallback):
 
     def _init_callback(self) -> None:
         self._build_eval_env()
+        start = self.model.num_timesteps
+        # continued training (e.g. rl-zoo3 -i): points already passed are not evaluated again, and the
+        # evaluations recorded before are kept and appended to; a fresh run (0 timesteps) starts a new file
+        self._next = sum(1 for t in self.eval_timesteps if t <= start)
         if self.log_path is not None:
             os.makedirs(self.log_path, exist_ok=True)
+            path = os.path.join(self.log_path, EVALUATIONS_FILE)
+            if start > 0 and not self.timesteps and os.path.exists(path):
+                with np.load(path) as old:
+                    self.timesteps = old["timesteps"].tolist()
+                    self.results, self.ep_lengths = old["results"].tolist(), old["ep_lengths"].tolist()
+                    if "candidate_results" in old:
+                        self.candidate_results = old["candidate_results"].tolist()
+                        self.candidate_ep_lengths = old["candidate_ep_lengths"].tolist()
 
     def _build_eval_env(self) -> None:
         factory = make_env_factory(self.training_env, self.env_factory)
