@@ -112,7 +112,13 @@ class Run:
         return self.folder / "done.json"
 
 
-def plan(algos: list[str], envs: list[str], seeds: int, budget_scale: float, log_folder: Path) -> list[Run]:
+def plan(
+    algos: list[str], envs: list[str], seeds: int, budget_scale: float, log_folder: Path, first_seed: int = 0
+) -> list[Run]:
+    if seeds < 1 or first_seed < 0:
+        raise ValueError(f"--seeds must be >= 1 and --first-seed >= 0, got {seeds} and {first_seed}")
+    if not budget_scale > 0:
+        raise ValueError(f"--budget-scale must be > 0, got {budget_scale}")
     runs = []
     for env in envs:
         budget = PAPER[env]["budget"] if env in PAPER else None
@@ -121,7 +127,7 @@ def plan(algos: list[str], envs: list[str], seeds: int, budget_scale: float, log
         for algo in algos:
             if algo not in ALGORITHMS:
                 raise ValueError(f"unknown algo {algo!r}; choose from {sorted(ALGORITHMS)}")
-            for seed in range(seeds):
+            for seed in range(first_seed, first_seed + seeds):
                 folder = log_folder / algo / env.replace("/", "-") / f"seed_{seed}"
                 runs.append(Run(algo, env, seed, max(1, int(budget * budget_scale)), folder))
     return runs
@@ -184,7 +190,7 @@ def estimate(runs: list[Run], jobs: int, per_step: dict[tuple[str, str], float])
 
 
 def cmd_run(args: argparse.Namespace) -> int:
-    runs = plan(args.algos, args.envs, args.seeds, args.budget_scale, Path(args.log_folder))
+    runs = plan(args.algos, args.envs, args.seeds, args.budget_scale, Path(args.log_folder), args.first_seed)
     todo = [r for r in runs if not r.done_file.exists()]
     print(f"{len(runs)} runs, {len(runs) - len(todo)} already done, {len(todo)} to do with {args.jobs} jobs", flush=True)
     per_step = measured_seconds(Path(args.log_folder), Path(args.timings) if args.timings else None)
@@ -429,7 +435,9 @@ def main(argv: list[str] | None = None) -> int:
     run = sub.add_parser("run", help="train (algo, env, seed) runs with rl-zoo3")
     run.add_argument("--algos", nargs="+", default=list(_COLUMNS), choices=sorted(ALGORITHMS))
     run.add_argument("--envs", nargs="+", default=["CartPole-v1"], help=f"from {sorted(PAPER)}")
-    run.add_argument("--seeds", type=int, default=5, help="seeds 0 .. N-1")
+    run.add_argument("--seeds", type=int, default=5, help="number of seeds: first-seed .. first-seed + N - 1")
+    run.add_argument("--first-seed", type=int, default=0,
+                     help="first seed (add seeds to a log folder while another run works on the first ones)")  # fmt: skip
     run.add_argument("--jobs", type=int, default=2, help="runs at the same time")
     run.add_argument("--budget-scale", type=float, default=1.0, help="multiply every paper budget (quick looks)")
     run.add_argument("--n-evaluations", type=int, default=50, help="evaluations per run")

@@ -64,6 +64,17 @@ def test_cli_rejects_unknown_names(tmp_path):
     assert proc.returncode == 2 and "invalid choice: 'ppo'" in proc.stderr
     with pytest.raises(ValueError, match="unknown env 'Pong'"):
         main(["run", "--envs", "Pong", "--log-folder", str(tmp_path)])
+    with pytest.raises(ValueError, match="--seeds must be >= 1 and --first-seed >= 0, got 0 and 0"):
+        main(["run", "--seeds", "0", "--log-folder", str(tmp_path)])
+    with pytest.raises(ValueError, match=r"--budget-scale must be > 0, got -1\.0"):
+        main(["run", "--budget-scale", "-1", "--log-folder", str(tmp_path)])
+
+
+def test_first_seed_adds_seeds(tmp_path):
+    from sb3_es.benchmark import plan
+
+    runs = plan(["csa_es"], ["CartPole-v1"], 2, 0.5, tmp_path, first_seed=3)
+    assert [(r.seed, r.budget, r.folder.name) for r in runs] == [(3, 250_000, "seed_3"), (4, 250_000, "seed_4")]
 
 
 def test_curves_interpolate_seeds_evaluated_at_different_timesteps(tmp_path):
