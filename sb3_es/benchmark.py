@@ -409,7 +409,7 @@ def cmd_report(args: argparse.Namespace) -> int:
             writer.writerows(rows)
     elif evaluations_csv.exists():  # regenerate from the committed compact data, without the logs
         with open(evaluations_csv) as f:
-            rows = [dict(r, seed=int(r["seed"]), budget=float(r["budget"]), timesteps=int(r["timesteps"]),
+            rows = [dict(r, seed=int(r["seed"]), budget=int(float(r["budget"])), timesteps=int(r["timesteps"]),
                          median=float(r["median"]), mean=float(r["mean"]),
                          candidate_median=float(r["candidate_median"]) if r.get("candidate_median") else None)
                     for r in csv.DictReader(f)]  # fmt: skip

@@ -54,9 +54,10 @@ def test_run_then_report(tmp_path, capsys):
     assert (out / "headline.md").read_text().startswith("| env | CSA-ES | paper | ARS-V1 | paper |")
 
     # the report can be regenerated from the committed compact CSV alone
+    before = (out / "summary.csv").read_text()
     (out / "summary.csv").unlink()
     assert main(["report", "--log-folder", str(tmp_path / "nothing"), "--out", str(out)]) == 0
-    assert (out / "summary.csv").exists()
+    assert (out / "summary.csv").read_text() == before
 
 
 def test_cli_rejects_unknown_names(tmp_path):
