@@ -121,9 +121,9 @@ def plan(
         raise ValueError(f"--budget-scale must be > 0, got {budget_scale}")
     runs = []
     for env in envs:
-        budget = PAPER[env]["budget"] if env in PAPER else None
-        if budget is None:
+        if env not in PAPER:
             raise ValueError(f"unknown env {env!r}; known: {sorted(PAPER)}")
+        budget = PAPER[env]["budget"]
         for algo in algos:
             if algo not in ALGORITHMS:
                 raise ValueError(f"unknown algo {algo!r}; choose from {sorted(ALGORITHMS)}")
@@ -219,18 +219,17 @@ def load_evaluations(log_folder: Path) -> list[dict]:
     rows = []
     for done in sorted(log_folder.glob("*/*/seed_*/done.json")):
         meta = json.loads(done.read_text())
-        scheduled = done.parent / EVALUATIONS_FILE
-        data = np.load(scheduled) if scheduled.exists() else None
-        if data is None:  # runs made before ScheduledEvalCallback: rl-zoo3's evaluations.npz of the mean policy
-            found = sorted(done.parent.glob("**/evaluations.npz"))
-            data = np.load(found[0]) if found else None
-        if data is None:
+        # runs made before ScheduledEvalCallback have only rl-zoo3's evaluations.npz of the mean policy
+        found = [done.parent / EVALUATIONS_FILE] if (done.parent / EVALUATIONS_FILE).exists() else []
+        found = found or sorted(done.parent.glob("**/evaluations.npz"))
+        if not found:
             continue
-        candidates = data["candidate_results"] if "candidate_results" in data else [None] * len(data["timesteps"])
-        for t, results, c_results in zip(data["timesteps"], data["results"], candidates, strict=True):
-            c_median = None if c_results is None or np.isnan(c_results).all() else float(np.median(c_results))
-            rows.append(dict(meta, timesteps=int(t), median=float(np.median(results)), mean=float(np.mean(results)),
-                             candidate_median=c_median))  # fmt: skip
+        with np.load(found[0]) as data:
+            candidates = data["candidate_results"] if "candidate_results" in data else [None] * len(data["timesteps"])
+            for t, results, c_results in zip(data["timesteps"], data["results"], candidates, strict=True):
+                c_median = None if c_results is None or np.isnan(c_results).all() else float(np.median(c_results))
+                rows.append(dict(meta, timesteps=int(t), median=float(np.median(results)), mean=float(np.mean(results)),
+                                 candidate_median=c_median))  # fmt: skip
     return rows
 
 
@@ -322,19 +321,25 @@ def plot_curves(rows: list[dict], out: Path) -> dict[Path, int]:
     return written
 
 
+def _at_paper_budget(row: dict) -> bool:
+    """Whether a summary row was run at (not below) the paper's budget for its env."""
+    paper_budget = PAPER.get(row["env"], {}).get("budget")
+    return paper_budget is None or float(row["budget"]) >= paper_budget
+
+
 def _gap(row: dict) -> str:
     """Our paper-metric max return relative to the paper's (only at the paper's budget)."""
-    paper, budget = row["paper_max_return"], PAPER.get(row["env"], {}).get("budget")
-    if paper in (None, "") or budget is None or float(row["budget"]) < budget or float(paper) == 0:
+    paper = row["paper_max_return"]
+    if paper in (None, "") or not _at_paper_budget(row) or float(paper) == 0:
         return "-"
     return f"{(float(row['max_return_best_candidate_mean']) - float(paper)) / abs(float(paper)):+.0%}"
 
 
 def _budget_cell(row: dict) -> str:
-    budget, paper_budget = float(row["budget"]), PAPER.get(row["env"], {}).get("budget")
-    if paper_budget is not None and budget < paper_budget:
-        return f"{_fmt(budget)} (**reduced**, {budget / paper_budget:.2g}x paper)"
-    return _fmt(budget)
+    if _at_paper_budget(row):
+        return _fmt(float(row["budget"]))
+    budget, paper_budget = float(row["budget"]), PAPER[row["env"]]["budget"]
+    return f"{_fmt(budget)} (**reduced**, {budget / paper_budget:.2g}x paper)"
 
 
 def write_readme(summary: list[dict], out: Path, figures: list[Path] | dict[Path, int]) -> None:
@@ -381,7 +386,7 @@ def headline_table(summary: list[dict]) -> str:
     """The compact table of the top-level README: paper's metric, mean +- std over seeds, beside the paper's value,
     for the runs made at the paper's budget."""
     algos = [a for a in ("csa_es", "sep_cma_es", "cma_es", "ars_v1", "ars_v2") if any(r["algo"] == a for r in summary)]
-    cells = {(r["env"], r["algo"]): r for r in summary if _gap(r) != "-" or r["paper_max_return"] in (None, "")}
+    cells = {(r["env"], r["algo"]): r for r in summary if _at_paper_budget(r)}
     envs = [e for e in PAPER if any((e, a) in cells for a in algos)]
     lines = ["| env | " + " | ".join(f"{PAPER_LABELS[a]} | paper" for a in algos) + " |", "|---" * (1 + 2 * len(algos)) + "|"]
     for env in envs:

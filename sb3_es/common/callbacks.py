@@ -136,9 +136,10 @@ class ScheduledEvalCallback(BaseCallback):
         self.eval_env = eval_env
 
     def _on_step(self) -> bool:
-        if self._next < len(self.eval_timesteps) and self.num_timesteps >= self.eval_timesteps[self._next]:
-            while self._next < len(self.eval_timesteps) and self.num_timesteps >= self.eval_timesteps[self._next]:
-                self._next += 1
+        passed = self._next
+        while self._next < len(self.eval_timesteps) and self.num_timesteps >= self.eval_timesteps[self._next]:
+            self._next += 1
+        if self._next > passed:  # one evaluation for all the points passed since the last step
             self.evaluate()
         return True
 
