@@ -3,6 +3,7 @@
 import gymnasium as gym
 import numpy as np
 import pytest
+from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.evaluation import evaluate_policy
 from stable_baselines3.common.monitor import Monitor
@@ -53,11 +54,13 @@ def test_mean_policy_and_best_candidate_at_the_scheduled_timesteps(tmp_path):
     data = np.load(tmp_path / EVALUATIONS_FILE)
     timesteps = data["timesteps"]
     eval_env = VecNormalize(DummyVecEnv([lambda: Monitor(gym.make("CartPole-v1"))] * 3), training=False, norm_reward=False)
-    eval_env.obs_rms = env.obs_rms.copy()
+    # the best candidate is tested under the statistics of its own generation, the mean policy under the current ones
+    policy, candidate_rms = model.best_candidate_policy()
+    eval_env.obs_rms = candidate_rms
     eval_env.seed(7 + 1000 * (len(timesteps) - 1))
-    returns, _ = evaluate_policy(model.policy_from_weights(model.best_candidate), eval_env, n_eval_episodes=3,
-                                 return_episode_rewards=True)  # fmt: skip
+    returns, _ = evaluate_policy(policy, eval_env, n_eval_episodes=3, return_episode_rewards=True)
     np.testing.assert_allclose(returns, data["candidate_results"][-1])
+    eval_env.obs_rms = env.obs_rms.copy()
     eval_env.seed(7 + 1000 * (len(timesteps) - 1))
     returns, _ = evaluate_policy(model, eval_env, n_eval_episodes=3, return_episode_rewards=True)
     np.testing.assert_allclose(returns, data["results"][-1])
@@ -88,3 +91,59 @@ def test_continued_training_appends_to_the_recorded_evaluations(tmp_path):
     data = np.load(tmp_path / EVALUATIONS_FILE)
     assert data["timesteps"][:2].tolist() == first.tolist() and len(data["timesteps"]) == 4  # 1500, 2000 added
     assert data["results"].shape == data["candidate_results"].shape == (4, 2)
+
+
+class _GenerationStatistics(BaseCallback):
+    """Records, at the start of every generation, the observation statistics and the best fitness so far."""
+
+    def __init__(self):
+        super().__init__()
+        self.records = []
+
+    def _on_rollout_start(self) -> None:
+        rms = self.model.get_vec_normalize_env().obs_rms
+        self.records.append((rms.mean.copy(), rms.var.copy(), rms.count, self.model.best_fitness))
+
+    def _on_step(self) -> bool:
+        return True
+
+
+def test_best_candidate_keeps_the_statistics_of_its_generation(tmp_path):
+    """Issue 9 item 9: the best candidate's fitness was measured with the statistics frozen at its generation's
+    start, so those are kept with it (and saved), not the ones of the end of training."""
+    env = VecNormalize(make_vec_env("Pendulum-v1", n_envs=2, seed=0), norm_reward=False)
+    model = SepCMAES("LinearPolicy", env, population_size=4, seed=3)
+    recorder = _GenerationStatistics()
+    model.learn(6000, callback=recorder)
+    recorder._on_rollout_start()  # the statistics after the last generation
+    best = [r[3] for r in recorder.records]
+    found = best.index(model.best_fitness) - 1  # the generation whose end set the final best fitness
+    assert 0 <= found < len(best) - 2  # not in the last generation: the statistics have moved on since
+    mean, var, count, _ = recorder.records[found]
+    rms = model.best_candidate_obs_rms
+    np.testing.assert_array_equal(rms.mean, mean)
+    np.testing.assert_array_equal(rms.var, var)
+    assert rms.count == count < env.obs_rms.count
+    assert not np.allclose(rms.mean, env.obs_rms.mean)
+
+    policy, copy_rms = model.best_candidate_policy()
+    np.testing.assert_allclose(policy.get_flat_parameters(), model.best_candidate, rtol=1e-6)  # float32 torch weights
+    assert copy_rms is not rms and copy_rms.count == rms.count
+
+    model.save(tmp_path / "model")
+    loaded = SepCMAES.load(tmp_path / "model")
+    np.testing.assert_array_equal(loaded.best_candidate_obs_rms.mean, mean)
+    np.testing.assert_array_equal(loaded.best_candidate_obs_rms.var, var)
+    assert loaded.best_candidate_obs_rms.count == count
+
+
+def test_best_candidate_policy_before_training_is_a_clear_error():
+    with pytest.raises(ValueError, match="no best candidate yet"):
+        CSAES("LinearPolicy", "CartPole-v1").best_candidate_policy()
+
+
+def test_without_normalization_the_best_candidate_has_no_statistics():
+    model = CSAES("LinearPolicy", "CartPole-v1", population_size=4, seed=0)
+    model.learn(500)
+    assert model.best_candidate is not None and model.best_candidate_obs_rms is None
+    assert model.best_candidate_policy()[1] is None

@@ -25,6 +25,7 @@ import numpy as np
 import torch as th
 from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.callbacks import BaseCallback
+from stable_baselines3.common.running_mean_std import RunningMeanStd
 from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback
 from stable_baselines3.common.utils import safe_mean
 
@@ -131,6 +132,9 @@ class BaseES(BaseAlgorithm):
         self._worker_pool: Any = None
         self.best_candidate: np.ndarray | None = None
         self.best_fitness = -math.inf
+        #: the VecNormalize observation statistics the best candidate's fitness was measured with (those frozen
+        #: at the start of its generation); None without observation normalization
+        self.best_candidate_obs_rms: RunningMeanStd | None = None
         self._last_fitness: np.ndarray | None = None
         if _init_setup_model:
             self._setup_model()
@@ -202,6 +206,7 @@ class BaseES(BaseAlgorithm):
         assert self.env is not None
         candidates = self.strategy.ask()
         task_seeds = self._episode_rng.integers(0, 2**31 - 1, size=(len(candidates), self.n_eval_episodes))
+        obs_rms = self._obs_statistics_snapshot()  # frozen for the whole generation
         callback.on_rollout_start()
 
         def step_hook(new_obs: np.ndarray, rewards: np.ndarray, dones: np.ndarray, infos: list, n_active: int) -> bool:
@@ -210,7 +215,7 @@ class BaseES(BaseAlgorithm):
             return callback.on_step()
 
         if self.n_workers > 1:
-            result = self._workers().evaluate(candidates, task_seeds, self._obs_statistics_snapshot())
+            result = self._workers().evaluate(candidates, task_seeds, obs_rms)
             self._replay_steps(result, callback)
         else:
             result = evaluate_candidates(self.env, self.policy, candidates, task_seeds, step_hook)
@@ -218,7 +223,7 @@ class BaseES(BaseAlgorithm):
         if not result.completed:
             return False
         self._update_obs_statistics(result)
-        self._tell(candidates, result)
+        self._tell(candidates, result, obs_rms)
         return not result.stop_requested
 
     # ------------------------------------------------------------------ workers
@@ -274,13 +279,14 @@ class BaseES(BaseAlgorithm):
         if vec_normalize is not None and vec_normalize.training and result.obs_moments is not None:
             merge_obs_moments(vec_normalize.obs_rms, result.obs_moments)
 
-    def _tell(self, candidates: np.ndarray, result: RolloutResult) -> None:
+    def _tell(self, candidates: np.ndarray, result: RolloutResult, obs_rms: tuple | None) -> None:
         fitness = result.fitness(self.alive_bonus_offset)
         self.strategy.tell(candidates, -fitness)  # strategies minimize
         best = int(np.argmax(fitness))
         if fitness[best] > self.best_fitness:
             self.best_fitness = float(fitness[best])
             self.best_candidate = candidates[best].copy()
+            self.best_candidate_obs_rms = _running_mean_std(obs_rms)
         self.policy.set_flat_parameters(self.strategy.mean)
         now = time.time()
         for ret, length in zip(result.returns.ravel(), result.lengths.ravel(), strict=True):
@@ -321,6 +327,21 @@ class BaseES(BaseAlgorithm):
         policy = copy.deepcopy(self.policy)
         policy.set_flat_parameters(weights)
         return policy
+
+    def best_candidate_policy(self) -> tuple[LinearPolicy, RunningMeanStd | None]:
+        """The best candidate as a policy, with the observation statistics its fitness was measured with.
+
+        Under ``VecNormalize`` a candidate only plays as it did in training when its observations are normalized
+        with the statistics of its generation (frozen at that generation's start), not the current ones: set
+        ``vec_normalize.obs_rms = obs_rms.copy()`` on the env you test it on (``ScheduledEvalCallback`` does).
+
+        :return: a new policy with ``best_candidate``'s weights, and a copy of ``best_candidate_obs_rms``
+            (None when training had no observation normalization)
+        """
+        if self.best_candidate is None:
+            raise ValueError("no best candidate yet: it is set when the first generation of learn() ends")
+        obs_rms = None if self.best_candidate_obs_rms is None else self.best_candidate_obs_rms.copy()
+        return self.policy_from_weights(self.best_candidate), obs_rms
 
     # ------------------------------------------------------------------ save / load
     def save(
@@ -377,6 +398,16 @@ class BaseES(BaseAlgorithm):
         model._episode_rng.bit_generator.state = extra["episode_rng"]
         model.policy.set_flat_parameters(model.strategy.mean)
         return model
+
+
+def _running_mean_std(moments: tuple | None) -> RunningMeanStd | None:
+    """A RunningMeanStd holding a snapshot ``(mean, var, count)`` (None stays None)."""
+    if moments is None:
+        return None
+    mean, var, count = moments
+    rms = RunningMeanStd(shape=np.shape(mean))
+    rms.mean, rms.var, rms.count = np.array(mean, copy=True), np.array(var, copy=True), count
+    return rms
 
 
 def _zip_path(path: Any, for_writing: bool) -> Any:

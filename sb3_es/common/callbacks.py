@@ -2,7 +2,8 @@
 
 :class:`ScheduledEvalCallback` tests the model at given *timesteps* (not every so many callback calls:
 an ES calls ``on_step`` once per VecEnv step of a whole population, ARS once per candidate step),
-and, for an ES, also tests the best candidate found so far (``model.best_candidate``): the paper's
+and, for an ES, also tests the best candidate found so far (``model.best_candidate``, normalized with the
+observation statistics of its own generation, ``model.best_candidate_obs_rms``): the paper's
 "maximum episodic return" takes the better of the two (Table "stats"). Both are tested on the same
 episode seeds. Results are written after every evaluation, so a killed run keeps what it measured.
 """
@@ -152,6 +153,18 @@ class ScheduledEvalCallback(BaseCallback):
         )  # fmt: skip
         return [float(r) for r in returns], [int(n) for n in lengths]  # type: ignore[union-attr]
 
+    def _test_best_candidate(self, seed: int) -> tuple[list[float], list[int]]:
+        """Test ``model.best_candidate`` under the observation statistics its fitness was measured with."""
+        policy, obs_rms = self.model.best_candidate_policy()  # type: ignore[attr-defined]
+        if obs_rms is None or not isinstance(self.eval_env, VecNormalize):
+            return self._test(policy, seed)
+        current = self.eval_env.obs_rms
+        self.eval_env.obs_rms = obs_rms
+        try:
+            return self._test(policy, seed)
+        finally:
+            self.eval_env.obs_rms = current
+
     def evaluate(self) -> None:
         """Test the model now (and its best candidate), record, log and write the results."""
         if getattr(self, "model", None) is None:
@@ -174,7 +187,7 @@ class ScheduledEvalCallback(BaseCallback):
             if candidate is None:  # no generation finished yet: nothing to test, keep the rows aligned
                 c_returns, c_lengths = [math.nan] * self.n_eval_episodes, [0] * self.n_eval_episodes
             else:
-                c_returns, c_lengths = self._test(self.model.policy_from_weights(candidate), seed)  # type: ignore[attr-defined]
+                c_returns, c_lengths = self._test_best_candidate(seed)
                 self.logger.record("scheduled_eval/best_candidate_median_return", float(np.median(c_returns)))
                 message += f", best candidate {np.median(c_returns):.2f}"
             self.candidate_results.append(c_returns)
