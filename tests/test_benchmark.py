@@ -2,6 +2,7 @@
 
 import csv
 import json
+import shutil
 import subprocess
 import sys
 
@@ -15,9 +16,10 @@ from sb3_es.common.callbacks import EVALUATIONS_FILE
 
 
 def test_run_then_report(tmp_path, capsys):
-    logs, out = tmp_path / "logs", tmp_path / "results"
+    logs, out, records = tmp_path / "logs", tmp_path / "results", tmp_path / "records"
     args = ["run", "--algos", "csa_es", "ars_v1", "--envs", "CartPole-v1", "--seeds", "2", "--jobs", "2",
-            "--budget-scale", "0.004", "--n-evaluations", "2", "--eval-episodes", "3", "--log-folder", str(logs)]  # fmt: skip
+            "--budget-scale", "0.004", "--n-evaluations", "2", "--eval-episodes", "3", "--log-folder", str(logs),
+            "--record-dir", str(records), "--timings"]  # fmt: skip
     assert main(args) == 0
     done = sorted(logs.glob("*/*/seed_*/done.json"))
     assert len(done) == 4 and json.loads(done[0].read_text())["budget"] == 2000
@@ -26,21 +28,48 @@ def test_run_then_report(tmp_path, capsys):
     assert es_evals["results"].shape == es_evals["candidate_results"].shape == (2, 3)  # at 1000 and 2000 steps
     assert "candidate_results" not in np.load(logs / "ars_v1" / "CartPole-v1" / "seed_0" / EVALUATIONS_FILE)
 
-    # resumable: finished runs are skipped; a run killed half-way (no done.json) starts again
+    # every finished run is recorded: one CSV per run, complete, best candidates under their generation's statistics
+    recorded = sorted(records.glob("*/*/seed_*.csv"))
+    assert [p.relative_to(records).as_posix() for p in recorded] == [
+        f"{a}/CartPole-v1/seed_{s}.csv" for a in ("ars_v1", "csa_es") for s in (0, 1)]  # fmt: skip
+    with open(records / "csa_es" / "CartPole-v1" / "seed_0.csv") as f:
+        rows = list(csv.DictReader(f))
+    assert [int(r["timesteps"]) >= t for r, t in zip(rows, (1000, 2000), strict=True)]
+    assert {r["candidate_normalization"] for r in rows} == {"generation"} and all(r["candidate_median"] for r in rows)
+
+    # resumable: recorded runs are skipped even without their log folder (a fresh machine); a run killed half-way
+    # (neither done.json nor a record) starts again; a finished run that was not recorded is recorded, not re-run
+    shutil.rmtree(logs / "ars_v1")
     (logs / "csa_es" / "CartPole-v1" / "seed_1" / "done.json").unlink()
+    (records / "csa_es" / "CartPole-v1" / "seed_1.csv").unlink()
+    (records / "csa_es" / "CartPole-v1" / "seed_0.csv").unlink()
     capsys.readouterr()
     assert main(args) == 0
     assert "4 runs, 3 already done, 1 to do" in capsys.readouterr().out
     assert (logs / "csa_es" / "CartPole-v1" / "seed_1" / "done.json").exists()
+    assert len(list(records.glob("*/*/seed_*.csv"))) == 4
+
+    # on a fresh machine, a legacy record (best candidate tested under the current statistics) of an ES is run again
+    legacy = records / "csa_es" / "CartPole-v1" / "seed_1.csv"
+    legacy.write_text(legacy.read_text().replace(",generation", ",current"))
+    shutil.move(logs, tmp_path / "logs_kept")
+    assert main([*args, "--dry-run"]) == 0
+    assert "4 runs, 3 already done, 1 to do" in capsys.readouterr().out
+    legacy.write_text(legacy.read_text().replace(",current", ",generation"))
+    shutil.move(tmp_path / "logs_kept", logs)
+
+    # --max-hours schedules only what fits by the measured costs
+    assert main([*args, "--seeds", "3", "--max-hours", "1e-9", "--dry-run"]) == 0
+    assert "--max-hours 1e-09: 0 of 2 runs fit" in capsys.readouterr().out
 
     # --dry-run plans with the measured run times and runs nothing
-    dry = [*args, "--seeds", "3", "--dry-run", "--timings", str(tmp_path / "none.csv")]  # the last --seeds wins
+    dry = [*args, "--seeds", "3", "--dry-run"]  # the last --seeds wins
     assert main(dry) == 0
     printed = capsys.readouterr().out
     assert "6 runs, 4 already done, 2 to do" in printed and "estimated wall time" in printed and "never timed" not in printed
     assert not (logs / "csa_es" / "CartPole-v1" / "seed_2").exists()
 
-    assert main(["report", "--log-folder", str(logs), "--out", str(out)]) == 0
+    assert main(["report", "--record-dir", str(records), "--out", str(out)]) == 0
     with open(out / "summary.csv") as f:
         rows = list(csv.DictReader(f))
     assert list(rows[0]) == SUMMARY_FIELDS
@@ -56,7 +85,7 @@ def test_run_then_report(tmp_path, capsys):
     # the report can be regenerated from the committed compact CSV alone
     before = (out / "summary.csv").read_text()
     (out / "summary.csv").unlink()
-    assert main(["report", "--log-folder", str(tmp_path / "nothing"), "--out", str(out)]) == 0
+    assert main(["report", "--record-dir", str(tmp_path / "nothing"), "--out", str(out)]) == 0
     assert (out / "summary.csv").read_text() == before
 
 

@@ -1,0 +1,124 @@
+"""Committed per-run results: one small CSV per finished (algo, env, seed), the data every table is made from.
+
+A run's record ``<record_dir>/<algo>/<env>/seed_<s>.csv`` holds one row per evaluation (the columns of
+:data:`RECORD_FIELDS`). It is written atomically (temporary file + ``os.replace``) once the run has finished,
+so a record is complete or absent, never half-written; a later session on a fresh machine skips what is
+recorded and ``report`` regenerates the tables from the records alone.
+
+``candidate_normalization`` says which observation statistics the best candidate was tested with:
+``generation`` (those its fitness was measured with, ``model.best_candidate_obs_rms``), ``current`` (the
+training statistics at evaluation time: runs made before that fix, kept as legacy data), or empty for an
+algorithm without candidates (ARS).
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+import os
+import subprocess
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+from sb3_es.common.callbacks import EVALUATIONS_FILE
+
+RECORD_FIELDS = ["algo", "env", "seed", "budget", "seconds", "timesteps", "median", "mean", "candidate_median",
+                 "candidate_normalization"]  # fmt: skip
+#: how the best candidate of the runs made by this version is normalized when tested
+CANDIDATE_NORMALIZATION = "generation"
+
+
+def record_path(record_dir: Path, algo: str, env: str, seed: int) -> Path:
+    """Where the record of one run lives."""
+    return Path(record_dir) / algo / env.replace("/", "-") / f"seed_{seed}.csv"
+
+
+def rows_from_run_folder(folder: Path) -> list[dict]:
+    """The evaluation rows of one finished run folder (``done.json`` + ``scheduled_evaluations.npz``, or rl-zoo3's
+    ``evaluations.npz`` for runs made before ScheduledEvalCallback); [] if it has no evaluations."""
+    done = Path(folder) / "done.json"
+    meta = json.loads(done.read_text())
+    found = [done.parent / EVALUATIONS_FILE] if (done.parent / EVALUATIONS_FILE).exists() else []
+    found = found or sorted(done.parent.glob("**/evaluations.npz"))
+    if not found:
+        return []
+    rows = []
+    with np.load(found[0]) as data:
+        has_candidates = "candidate_results" in data
+        candidates = data["candidate_results"] if has_candidates else [None] * len(data["timesteps"])
+        for t, results, c_results in zip(data["timesteps"], data["results"], candidates, strict=True):
+            c_median = None if c_results is None or np.isnan(c_results).all() else float(np.median(c_results))
+            rows.append(dict(
+                algo=meta["algo"], env=meta["env"], seed=int(meta["seed"]), budget=int(meta["budget"]),
+                seconds=float(meta["seconds"]), timesteps=int(t), median=float(np.median(results)),
+                mean=float(np.mean(results)), candidate_median=c_median,
+                candidate_normalization=meta.get("candidate_normalization", "current") if has_candidates else "",
+            ))  # fmt: skip
+    return rows
+
+
+def write_record(path: Path, rows: list[dict]) -> None:
+    """Write a run's rows atomically: the record is complete or absent."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "w", newline="") as f:
+            writer = csv.DictWriter(f, fieldnames=RECORD_FIELDS, extrasaction="ignore")
+            writer.writeheader()
+            writer.writerows({k: ("" if v is None else v) for k, v in r.items()} for r in rows)
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+
+
+def parse_row(r: dict) -> dict:
+    """A CSV row (records or evaluations.csv) with its numbers parsed."""
+    return dict(r, seed=int(r["seed"]), budget=int(float(r["budget"])), timesteps=int(r["timesteps"]),
+                seconds=float(r["seconds"]) if r.get("seconds") else math.nan, median=float(r["median"]),
+                mean=float(r["mean"]), candidate_median=float(r["candidate_median"]) if r.get("candidate_median") else None,
+                candidate_normalization=r.get("candidate_normalization") or "")  # fmt: skip
+
+
+def read_record(path: Path) -> list[dict]:
+    with open(path, newline="") as f:
+        return [parse_row(r) for r in csv.DictReader(f)]
+
+
+def read_records(record_dir: Path) -> list[dict]:
+    """All rows of all records under ``record_dir`` (sorted by algo, env, seed, timesteps)."""
+    rows = [r for path in sorted(Path(record_dir).glob("*/*/seed_*.csv")) for r in read_record(path)]
+    return sorted(rows, key=lambda r: (r["algo"], r["env"], r["seed"], r["timesteps"]))
+
+
+def is_current(path: Path) -> bool:
+    """Whether ``path`` is a record that needs no re-run: it exists and, if the run has best candidates, they were
+    tested under their own generation's statistics."""
+    if not path.exists():
+        return False
+    return all(r["candidate_normalization"] in ("", CANDIDATE_NORMALIZATION) for r in read_record(path))
+
+
+def commit(record_dir: Path, message: str, attempts: int = 12) -> bool:
+    """``git commit`` the records folder alone (other staged or changed files are left as they are); retried while
+    the repository is busy (an index lock, a merge in progress). Returns whether a commit was made."""
+    record_dir = Path(record_dir).resolve()
+    git = ["git", "-C", str(record_dir)]
+    for attempt in range(attempts):
+        add = subprocess.run([*git, "add", "--", str(record_dir)], capture_output=True, text=True)
+        done = add.returncode == 0 and subprocess.run(
+            [*git, "commit", "-q", "-m", message, "--only", "--", str(record_dir)], capture_output=True, text=True
+        )
+        if done and done.returncode == 0:
+            return True
+        status = subprocess.run([*git, "status", "--porcelain", "--", str(record_dir)], capture_output=True, text=True)
+        if add.returncode == 0 and status.returncode == 0 and not status.stdout.strip():
+            return False  # nothing to commit
+        time.sleep(min(5 * (attempt + 1), 30))
+    print(f"warning: could not commit {record_dir} ({message}); it is left for the next commit", flush=True)
+    return False

@@ -1,0 +1,252 @@
+"""``python -m sb3_es.benchmark report``: the paper's tables beside ours, and training curves, from the records.
+
+Reads the committed records (:mod:`sb3_es.benchmark.records`) and, optionally, finished runs of a log folder that
+are not recorded yet, and writes ``summary.csv``, ``evaluations.csv`` (all rows in one file), ``README.md`` (our
+tables beside the paper's), ``headline.md`` (the top-level README's table) and one PNG of curves per env.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import math
+import sys
+from collections.abc import Callable
+from pathlib import Path
+
+import numpy as np
+
+from sb3_es.benchmark.paper import PAPER, PAPER_LABELS, paper_value
+from sb3_es.benchmark.records import parse_row, read_records, rows_from_run_folder
+
+SUMMARY_FIELDS = [
+    "env", "algo", "n_seeds", "budget", "max_return_mean", "max_return_std", "max_return_best_candidate_mean",
+    "max_return_best_candidate_std", "paper_max_return", "threshold", "timesteps_to_threshold_min",
+    "timesteps_to_threshold_best_candidate_min", "paper_timesteps_to_threshold", "legacy_candidate_seeds",
+]  # fmt: skip
+
+
+def load_evaluations(log_folder: Path) -> list[dict]:
+    """One row per (run, evaluation) of the finished runs in ``log_folder`` (see :data:`records.RECORD_FIELDS`):
+    timesteps, median and mean of the test returns of the mean policy, and ``candidate_median``: that of the best
+    candidate so far (None without one)."""
+    return [row for done in sorted(Path(log_folder).glob("*/*/seed_*/done.json")) for row in rows_from_run_folder(done.parent)]
+
+
+def _either(row: dict) -> float:
+    """The better of the mean policy and the best candidate so far (the mean policy alone without candidates)."""
+    candidate = row.get("candidate_median")
+    return row["median"] if candidate is None else max(row["median"], candidate)
+
+
+def _first_reaching(evals: list[dict], threshold: float | None, value: Callable[[dict], float]) -> float:
+    reached = [r["timesteps"] for r in evals if threshold is not None and value(r) >= threshold]
+    return reached[0] if reached else math.inf
+
+
+def summarize(rows: list[dict]) -> list[dict]:
+    """One row per (env, algo). The paper's variant of the max return takes, per evaluation, the better of the
+    mean policy and the best candidate so far; for an algorithm without candidates (ARS) it is the plain one."""
+    by_key: dict[tuple[str, str], dict[int, list[dict]]] = {}
+    for row in rows:
+        by_key.setdefault((row["env"], row["algo"]), {}).setdefault(row["seed"], []).append(row)
+    summary = []
+    for (env, algo), seeds in sorted(by_key.items()):
+        threshold = PAPER.get(env, {}).get("threshold")
+        max_returns, max_either, firsts, firsts_either = [], [], [], []
+        for evals in seeds.values():
+            evals.sort(key=lambda r: r["timesteps"])
+            max_returns.append(max(r["median"] for r in evals))
+            max_either.append(max(_either(r) for r in evals))
+            firsts.append(_first_reaching(evals, threshold, lambda r: r["median"]))
+            firsts_either.append(_first_reaching(evals, threshold, _either))
+        summary.append({
+            "env": env, "algo": algo, "n_seeds": len(seeds),
+            "legacy_candidate_seeds": sum(any(r.get("candidate_normalization") == "current" for r in e)
+                                          for e in seeds.values()),
+            "budget": max(r["budget"] for e in seeds.values() for r in e),
+            "max_return_mean": float(np.mean(max_returns)), "max_return_std": float(np.std(max_returns)),
+            "max_return_best_candidate_mean": float(np.mean(max_either)),
+            "max_return_best_candidate_std": float(np.std(max_either)),
+            "paper_max_return": paper_value(env, algo, "max_return"), "threshold": threshold,
+            "timesteps_to_threshold_min": min(firsts), "timesteps_to_threshold_best_candidate_min": min(firsts_either),
+            "paper_timesteps_to_threshold": paper_value(env, algo, "to_threshold"),
+        })  # fmt: skip
+    return summary
+
+
+def _fmt(value: object) -> str:
+    if value is None or value == "":
+        return "-"
+    if isinstance(value, float):
+        if math.isinf(value):
+            return "inf"
+        return f"{value:.3g}" if abs(value) >= 1e5 else f"{value:.0f}"
+    return str(value)
+
+
+def plot_curves(rows: list[dict], out: Path) -> dict[Path, int]:
+    """One PNG per env: median over seeds (shaded std) per algo; returns each file and its number of curves."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    written: dict[Path, int] = {}
+    for env in sorted({r["env"] for r in rows}):
+        fig, ax = plt.subplots(figsize=(6, 4))
+        n_curves = 0
+        for algo in sorted({r["algo"] for r in rows if r["env"] == env}):
+            seeds: dict[int, dict[int, float]] = {}
+            for r in rows:
+                if r["env"] == env and r["algo"] == algo:
+                    seeds.setdefault(r["seed"], {})[r["timesteps"]] = r["median"]
+            # seeds evaluate at slightly different timesteps: interpolate them onto one grid
+            start = max(min(s) for s in seeds.values())
+            stop = min(max(s) for s in seeds.values())
+            if stop <= start:
+                continue
+            grid = np.linspace(start, stop, 100)
+            curves = np.array([np.interp(grid, sorted(s), [s[t] for t in sorted(s)]) for s in seeds.values()])
+            median, std = np.median(curves, axis=0), np.std(curves, axis=0)
+            (line,) = ax.plot(grid, median, label=f"{PAPER_LABELS.get(algo, algo)} ({len(seeds)} seeds)")
+            ax.fill_between(grid, median - std, median + std, color=line.get_color(), alpha=0.2)
+            n_curves += 1
+        ax.set_title(env)
+        ax.set_xlabel("timesteps")
+        ax.set_ylabel("episodic return (median of test episodes)")
+        ax.legend(fontsize=8)
+        fig.tight_layout()
+        path = out / f"curves_{env.replace('/', '-')}.png"
+        fig.savefig(path, dpi=110)
+        plt.close(fig)
+        written[path] = n_curves
+    return written
+
+
+def _at_paper_budget(row: dict) -> bool:
+    """Whether a summary row was run at (not below) the paper's budget for its env."""
+    paper_budget = PAPER.get(row["env"], {}).get("budget")
+    return paper_budget is None or float(row["budget"]) >= paper_budget
+
+
+def _gap(row: dict) -> str:
+    """Our paper-metric max return relative to the paper's (only at the paper's budget)."""
+    paper = row["paper_max_return"]
+    if paper in (None, "") or not _at_paper_budget(row) or float(paper) == 0:
+        return "-"
+    return f"{(float(row['max_return_best_candidate_mean']) - float(paper)) / abs(float(paper)):+.0%}"
+
+
+def _seeds_cell(row: dict) -> str:
+    legacy = int(row.get("legacy_candidate_seeds") or 0)
+    return f"{row['n_seeds']} ({legacy} legacy)" if legacy else str(row["n_seeds"])
+
+
+def _budget_cell(row: dict) -> str:
+    if _at_paper_budget(row):
+        return _fmt(float(row["budget"]))
+    budget, paper_budget = float(row["budget"]), PAPER[row["env"]]["budget"]
+    return f"{_fmt(budget)} (**reduced**, {budget / paper_budget:.2g}x paper)"
+
+
+def write_readme(summary: list[dict], out: Path, figures: list[Path] | dict[Path, int]) -> None:
+    lines = ["# Results: sb3-es against the paper", "",
+             "Generated by `python -m sb3_es.benchmark report` from the runs in `evaluations.csv` "
+             "(how to run it: [../leaderboard.md](../leaderboard.md)).", "",
+             "## Maximum episodic return (paper: Table \"stats\", mean of 5 trials)", "",
+             "Per run, the maximum over evaluations of the median test return of the mean policy, and the paper's "
+             "variant: per evaluation the better of the mean policy and the best candidate so far (the same for ARS, "
+             "which has no candidates). Mean (std) over seeds. \"vs paper\" compares the paper's variant with the "
+             "paper's value, at the paper's budget only. \"(k legacy)\" after the seed count: k of the seeds are runs made "
+             "before the best candidate was tested under the normalization statistics of its own generation "
+             "(it was tested under the current ones); their paper's-metric value is less reliable.", "",
+             "| env | algo | seeds | budget | max return, mean policy | max return, paper's metric | paper | vs paper |",
+             "|---|---|---|---|---|---|---|---|"]  # fmt: skip
+    for row in summary:
+        cells = [
+            row["env"], PAPER_LABELS.get(row["algo"], row["algo"]), _seeds_cell(row), _budget_cell(row),
+            f"{_fmt(row['max_return_mean'])} ({_fmt(row['max_return_std'])})",
+            f"{_fmt(row['max_return_best_candidate_mean'])} ({_fmt(row['max_return_best_candidate_std'])})",
+            _fmt(row["paper_max_return"]), _gap(row),
+        ]  # fmt: skip
+        lines.append("| " + " | ".join(cells) + " |")
+    lines += ["", "## Timesteps to the threshold (paper: Table \"stats2\", lowest over trials)", "",
+              "The first evaluation whose median reaches the threshold, lowest over seeds (inf: never). Evaluations "
+              "come at budget/n steps and at halvings of that down to 1000 steps, so early times are within a factor 2.",
+              "", "| env | threshold | algo | mean policy | paper's metric | paper |",
+              "|---|---|---|---|---|---|"]  # fmt: skip
+    for row in summary:
+        if row["threshold"] in (None, ""):
+            continue
+        cells = [
+            row["env"], _fmt(row["threshold"]), PAPER_LABELS.get(row["algo"], row["algo"]),
+            _fmt(row["timesteps_to_threshold_min"]), _fmt(row["timesteps_to_threshold_best_candidate_min"]),
+            _fmt(row["paper_timesteps_to_threshold"]),
+        ]  # fmt: skip
+        lines.append("| " + " | ".join(cells) + " |")
+    lines += ["", "## Curves", ""] + [f"![{p.stem}]({p.name})" for p in figures]
+    notes = out / "NOTES.md"
+    if notes.exists():
+        lines += ["", notes.read_text()]
+    (out / "README.md").write_text("\n".join(lines) + "\n")
+
+
+def headline_table(summary: list[dict]) -> str:
+    """The compact table of the top-level README: paper's metric, mean +- std over seeds, beside the paper's value,
+    for the runs made at the paper's budget."""
+    algos = [a for a in ("csa_es", "sep_cma_es", "cma_es", "ars_v1", "ars_v2") if any(r["algo"] == a for r in summary)]
+    cells = {(r["env"], r["algo"]): r for r in summary if _at_paper_budget(r)}
+    envs = [e for e in PAPER if any((e, a) in cells for a in algos)]
+    lines = ["| env | " + " | ".join(f"{PAPER_LABELS[a]} | paper" for a in algos) + " |", "|---" * (1 + 2 * len(algos)) + "|"]
+    for env in envs:
+        row = [env]
+        for algo in algos:
+            r = cells.get((env, algo))
+            if r is None:
+                mean = "-"
+            else:
+                mean = f"{_fmt(r['max_return_best_candidate_mean'])} ± {_fmt(r['max_return_best_candidate_std'])}"
+            row += [mean, _fmt(paper_value(env, algo, "max_return"))]
+        lines.append("| " + " | ".join(row) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def collect_rows(record_dir: Path | None, log_folder: Path | None) -> list[dict]:
+    """Rows of the records, plus those of finished runs in ``log_folder`` that have no record (a record wins)."""
+    rows = read_records(record_dir) if record_dir is not None and record_dir.is_dir() else []
+    recorded = {(r["algo"], r["env"], r["seed"]) for r in rows}
+    if log_folder is not None:
+        rows += [r for r in load_evaluations(log_folder) if (r["algo"], r["env"], r["seed"]) not in recorded]
+    return rows
+
+
+def cmd_report(args: argparse.Namespace) -> int:
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    record_dir = Path(args.record_dir) if args.record_dir else None
+    rows = collect_rows(record_dir, Path(args.log_folder) if args.log_folder else None)
+    evaluations_csv = out / "evaluations.csv"
+    if rows:
+        rows.sort(key=lambda r: (r["algo"], r["env"], r["seed"], r["timesteps"]))
+        with open(evaluations_csv, "w", newline="") as f:
+            writer = csv.DictWriter(f, fieldnames=list(rows[0]))
+            writer.writeheader()
+            writer.writerows({k: ("" if v is None else v) for k, v in r.items()} for r in rows)
+    elif evaluations_csv.exists():  # e.g. an ablation folder: regenerate from its evaluations.csv alone
+        with open(evaluations_csv) as f:
+            rows = [parse_row(r) for r in csv.DictReader(f)]
+    if not rows:
+        print(f"no records in {record_dir}, no finished runs under {args.log_folder} and no {evaluations_csv}",
+              file=sys.stderr)  # fmt: skip
+        return 1
+    summary = summarize(rows)
+    with open(out / "summary.csv", "w", newline="") as f:
+        writer = csv.DictWriter(f, fieldnames=SUMMARY_FIELDS)
+        writer.writeheader()
+        writer.writerows(summary)
+    figures = plot_curves(rows, out)
+    write_readme(summary, out, figures)
+    (out / "headline.md").write_text(headline_table(summary))
+    print(f"wrote {out / 'summary.csv'}, {evaluations_csv}, {out / 'README.md'} and {len(figures)} figures")
+    return 0
