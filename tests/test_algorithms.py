@@ -8,6 +8,7 @@ import warnings
 import gymnasium as gym
 import numpy as np
 import pytest
+import torch as th
 from stable_baselines3.common.callbacks import (
     BaseCallback,
     CallbackList,
@@ -134,7 +135,7 @@ def test_logger_keys_and_tensorboard(tmp_path):
 
 
 def test_predict_uses_mean_and_best_candidate_is_kept():
-    model = CSAES("LinearPolicy", "CartPole-v1", population_size=4, seed=3)
+    model = CSAES("LinearPolicy", "CartPole-v1", population_size=4, seed=3, stats_window_size=10_000)
     model.learn(3000)
     np.testing.assert_allclose(model.policy.get_flat_parameters(), model.strategy.mean, rtol=1e-6)
     obs = np.array([0.01, 0.5, -0.02, -0.3], dtype=np.float32)
@@ -145,7 +146,9 @@ def test_predict_uses_mean_and_best_candidate_is_kept():
     best = model.policy_from_weights(model.best_candidate)
     returns, _ = evaluate_policy(best, make_vec_env("CartPole-v1", seed=0), n_eval_episodes=2)
     assert returns > 0
-    assert model.best_fitness == max(ep["r"] for ep in model.ep_info_buffer) or model.best_fitness >= 0
+    # one episode per candidate, no offset, the window holds them all: the best fitness is the best episode return
+    assert len(model.ep_info_buffer) == model.strategy.generation * 4
+    assert model.best_fitness == max(ep["r"] for ep in model.ep_info_buffer)
 
 
 def test_alive_bonus_offset_changes_training_fitness_only():
@@ -285,10 +288,22 @@ def test_mlp_policy_is_evolved_too():
 
 
 def test_continuous_actions_stay_in_bounds():
+    """Box actions are 2 tanh(W obs) on Pendulum, in both forward paths (not SB3's predict clipping)."""
     model = SepCMAES("LinearPolicy", "Pendulum-v1", sigma0=5.0, population_size=4, seed=0)
     model.learn(1000)
-    action, _ = model.predict(np.array([1.0, 0.0, 8.0], dtype=np.float32))
-    assert -2.0 <= float(action[0]) <= 2.0
+    obs = np.array([[1.0, 0.0, 8.0], [-1.0, 0.5, -8.0], [0.1, 0.0, 0.0]], dtype=np.float64)
+    weights = np.stack([model.strategy.mean, 10 * model.strategy.mean, model.strategy.mean])
+    pre = np.einsum("kn,kn->k", weights, obs)
+    assert np.abs(pre).max() > 2.0  # unsquashed outputs would leave [-2, 2]
+    batched = model.policy.batch_actions(model.policy.layer_views(weights), obs)
+    np.testing.assert_allclose(batched, 2.0 * np.tanh(pre)[:, None], rtol=1e-12)
+    model.policy.set_flat_parameters(weights[1])
+    with th.no_grad():
+        torch_actions = model.policy._predict(th.as_tensor(obs, dtype=th.float32)).numpy()
+    expected = 2.0 * np.tanh(obs @ weights[1])[:, None]
+    assert np.abs(obs @ weights[1]).max() > 2.0
+    np.testing.assert_allclose(torch_actions, expected, rtol=1e-5, atol=1e-5)
+    assert np.all(np.abs(batched) <= 2.0) and np.all(np.abs(torch_actions) <= 2.0)
 
 
 @pytest.mark.parametrize(

@@ -82,18 +82,21 @@ def test_csa_cannot_solve_ill_conditioned_but_cma_can():
     assert best_cma < 1e-8 < best_csa
 
 
-@pytest.mark.parametrize("n", [2, 10, 102, 1000])
-def test_constants_match_pycma(n):
+@pytest.mark.parametrize(("n", "lam"), [(2, None), (10, None), (102, None), (1000, None), (8, 4), (16, 4), (3, 32), (102, 18)])
+def test_constants_match_pycma(n, lam):
+    """Against the learning rates pycma's update uses (``es.sm.parameters()``; ``es.sp.c1`` is only an input to cmu)."""
     cma = pytest.importorskip("cma")
-    ref = cma.CMAEvolutionStrategy(np.zeros(n), 0.5, {"CMA_active": False, "verbose": -9})
-    sp = ref.sp
-    ours = CMAStrategy(n, 0.5)
+    options = {"CMA_active": False, "verbose": -9, **({"popsize": lam} if lam else {})}
+    ref = cma.CMAEvolutionStrategy(np.zeros(n), 0.5, options)
+    sp, used = ref.sp, ref.sm.parameters()
+    ours = CMAStrategy(n, 0.5, population_size=lam or "default")
     assert ours.population_size == sp.popsize
     assert ours.mu == sp.weights.mu
     np.testing.assert_allclose(ours.weights, np.asarray(sp.weights)[: sp.weights.mu], rtol=1e-12)
     np.testing.assert_allclose(ours.mu_eff, sp.weights.mueff, rtol=1e-12)
-    np.testing.assert_allclose(ours.c_1, sp.c1, rtol=1e-12)
-    np.testing.assert_allclose(ours.c_mu, sp.cmu, rtol=1e-12)
+    # pycma scales c_1 by min(1, lambda / 6); ours is the tutorial's 2 / ((n + 1.3)^2 + mu_eff) for every lambda
+    np.testing.assert_allclose(ours.c_1 * min(1.0, ours.population_size / 6), used["c1"], rtol=1e-12)
+    np.testing.assert_allclose(ours.c_mu, used["cmu"], rtol=1e-12)
     np.testing.assert_allclose(ours.c_c, sp.cc, rtol=1e-12)
     np.testing.assert_allclose(ours.chi_n, ref.const.chiN, rtol=1e-12)
     # pycma's c_sigma is (mu_eff + 2) / (n + mu_eff + 3); the tutorial's eq. (55), used here and by the
