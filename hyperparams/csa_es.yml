@@ -1,9 +1,38 @@
 # sb3-es: CSA-ES hyperparameters for rl-zoo3 (zoo key "csa_es").
-# Mirrors the paper's appendix (seeds/000_a690d1aa2f9d9c1f.txt): budgets from Table "stats" and the
-# "Experimental Setup" section, sigma0 and lambda from Table "hyper" (the values its runs used, see
-# DESIGN.md: lambda_def = min(128, max(32, n/2)), lambda_cma = 4 + 3 ln n), parameter counts from
-# Table "weights". All ES runs normalize observations with running statistics (VecNormalize, obs only),
-# start at m0 = 0 and use the linear policy without bias. The three ES share the same settings.
+# Mirrors the appendix of Wong, de Nobel, Bäck, Plaat, Kononova, "Solving Deep Reinforcement Learning Tasks
+# with Evolution Strategies and Linear Policy Networks", arXiv:2402.06912 (2024): budgets from Table "stats" and
+# the "Experimental Setup" section, sigma0 and lambda from Table "hyper" (lambda_def = min(128, max(32, n/2)),
+# lambda_cma = 4 + 3 ln n; the values below are the ones the paper's runs used, listed with the weight
+# counts n of Table "weights" in docs/zoo.md). All ES runs normalize observations with running statistics
+# (VecNormalize, obs only), start at m0 = 0 and use the linear policy without bias. The three ES share the
+# same settings.
+
+# Any env without an entry of its own (rl-zoo3 falls back to "default"): observation normalization on,
+# sigma0 0.1 (the paper's value for its classic-control, Box2D and Swimmer tasks; it used 0.05 for the other
+# MuJoCo tasks, 0.01 for Humanoid), population_size 'default' = 4 + floor(3 ln n) for n policy weights,
+# n_envs 4 (no larger than any default population, so no VecEnv slot idles)
+default:
+  n_timesteps: !!float 1000000.0
+  policy: 'LinearPolicy'
+  sigma0: 0.1
+  population_size: 'default'
+  n_envs: 4
+  normalize: "dict(norm_obs=True, norm_reward=False)"
+
+# Any Atari game without an entry of its own (rl-zoo3 takes "atari" for them): the paper's Atari setting,
+# as for the nine games below
+atari:
+  n_timesteps: !!float 20000000.0
+  policy: 'LinearPolicy'
+  sigma0: 1.0
+  population_size: 128
+  n_envs: 8
+  normalize: "dict(norm_obs=True, norm_reward=False)"
+  env_kwargs:
+    obs_type: 'ram'
+    frameskip: 4
+    repeat_action_probability: 0.0
+  env_wrapper: sb3_es.wrappers.RamScaleWrapper
 
 # Classic control. Table stats: 5e5 steps; Table hyper: sigma0 0.1, lambda 4; 4 x 2 = 8 weights
 CartPole-v1:
@@ -94,7 +123,7 @@ Hopper-v5:
   normalize: "dict(norm_obs=True, norm_reward=False)"
   alive_bonus_offset: -1.0
 
-# Table stats: 3e6; Table hyper: sigma0 0.05, lambda_cma = 18; 17 x 6 = 102 weights
+# Table stats: 3e6; Table hyper: sigma0 0.05, lambda_cma (4 + floor(3 ln 102) = 17; the runs used 18); 17 x 6 = 102 weights
 HalfCheetah-v4:
   n_timesteps: !!float 3000000.0
   policy: 'LinearPolicy'
@@ -103,7 +132,7 @@ HalfCheetah-v4:
   n_envs: 6
   normalize: "dict(norm_obs=True, norm_reward=False)"
 
-# Table stats: 3e6; Table hyper: sigma0 0.05, lambda_cma = 18; 17 x 6 = 102 weights
+# Table stats: 3e6; Table hyper: sigma0 0.05, lambda_cma (4 + floor(3 ln 102) = 17; the runs used 18); 17 x 6 = 102 weights
 # (the -v5 id: same settings as the paper's -v4)
 HalfCheetah-v5:
   n_timesteps: !!float 3000000.0
@@ -113,7 +142,7 @@ HalfCheetah-v5:
   n_envs: 6
   normalize: "dict(norm_obs=True, norm_reward=False)"
 
-# Table stats: 2e6; Table hyper: sigma0 0.05, lambda_def = 52; 17 x 6 = 102 weights; healthy bonus 1 removed
+# Table stats: 2e6; Table hyper: sigma0 0.05, lambda_def (102/2 = 51; the runs used 52); 102 weights; healthy bonus 1 removed
 Walker2d-v4:
   n_timesteps: !!float 2000000.0
   policy: 'LinearPolicy'
@@ -123,7 +152,7 @@ Walker2d-v4:
   normalize: "dict(norm_obs=True, norm_reward=False)"
   alive_bonus_offset: -1.0
 
-# Table stats: 2e6; Table hyper: sigma0 0.05, lambda_def = 52; 17 x 6 = 102 weights; healthy bonus 1 removed
+# Table stats: 2e6; Table hyper: sigma0 0.05, lambda_def (102/2 = 51; the runs used 52); 102 weights; healthy bonus 1 removed
 # (the -v5 id: same settings as the paper's -v4)
 Walker2d-v5:
   n_timesteps: !!float 2000000.0

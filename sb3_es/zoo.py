@@ -81,8 +81,35 @@ def _patch_exp_manager(module: Any) -> None:
         if self.algo in ZOO_ALGOS and bound.arguments.get("config") is None:
             self.config = default_config(self.algo)  # our YAML for our algos; -conf still overrides
 
+    original_preprocess = manager._preprocess_hyperparams
+
+    @functools.wraps(original_preprocess)
+    def _preprocess_hyperparams(self: Any, hyperparams: dict[str, Any]) -> Any:
+        result = original_preprocess(self, hyperparams)
+        if self.algo in ZOO_ALGOS:
+            share_env_kwargs(self)
+        return result
+
     __init__._sb3_es_patched = True  # type: ignore[attr-defined]
     manager.__init__ = __init__
+    manager._preprocess_hyperparams = _preprocess_hyperparams
+
+
+def share_env_kwargs(manager: Any) -> None:
+    """Give the eval env, and the saved ``args.yml``, the env kwargs the training env is built with.
+
+    rl-zoo3 takes the eval env's kwargs from ``--eval-env-kwargs``, else ``--env-kwargs``, and never
+    from the YAML's ``env_kwargs`` (our Atari entries set ``obs_type: ram``), so the eval env of
+    ``rl_zoo3.train --env ALE/Pong-v5`` got pixels and ``RamScaleWrapper`` refused them; ``enjoy``,
+    ``record_video`` and ``push_to_hub`` read the kwargs from ``args.yml``, which had none either.
+
+    :param manager: an ``rl_zoo3.exp_manager.ExperimentManager`` after ``_preprocess_hyperparams``
+    """
+    if manager._eval_env_kwargs_args is None:
+        manager.eval_env_kwargs = manager.env_kwargs
+    args = getattr(manager, "args", None)
+    if manager.env_kwargs and args is not None and getattr(args, "env_kwargs", None) is None:
+        args.env_kwargs = dict(manager.env_kwargs)
 
 
 _PATCHES = {

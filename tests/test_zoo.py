@@ -132,6 +132,53 @@ def test_atari_ram_is_not_wrapped_for_pixels(tmp_path):
     assert model.policy.n_params == 128 * 6
 
 
+def test_default_entry_trains_any_env(tmp_path):
+    """An env without an entry of its own trains with the YAML's ``default:`` (rl-zoo3 stopped before)."""
+    out = run(["-m", "rl_zoo3.train", "--algo", "csa_es", "--env", "MountainCarContinuous-v0", "-n", "2000"],
+              cwd=tmp_path).stdout  # fmt: skip
+    assert "Using 'default' hyperparameters" in out
+    run_dir = tmp_path / "logs" / "csa_es" / "MountainCarContinuous-v0_1"
+    model = zoo.ZOO_ALGOS["csa_es"].load(run_dir / "MountainCarContinuous-v0.zip")
+    assert model.policy.n_params == 2 and model.strategy.population_size == 4 + int(3 * np.log(2)) == 6
+    assert model.sigma0 == 0.1 and model.strategy.generation >= 1
+    assert (run_dir / "MountainCarContinuous-v0" / "vecnormalize.pkl").is_file()
+
+
+def test_eval_env_gets_the_yaml_env_kwargs(tmp_path):
+    """The plain Atari command: eval env, ``args.yml`` and so ``enjoy`` use the YAML's ``obs_type: ram``."""
+    pytest.importorskip("ale_py")
+    run(["-m", "rl_zoo3.train", "--algo", "csa_es", "--env", "ALE/Pong-v5", "-n", "1", "--eval-freq", "500",
+         "--eval-episodes", "1", "-params", "population_size:2", "n_envs:1"], cwd=tmp_path)  # fmt: skip
+    run_dir = tmp_path / "logs" / "csa_es" / "ALE-Pong-v5_1"
+    assert len(np.load(run_dir / "evaluations.npz")["timesteps"]) >= 1
+    args = dict(yaml.load((run_dir / "ALE-Pong-v5" / "args.yml").read_text(), Loader=yaml.UnsafeLoader))
+    assert args["env_kwargs"] == {"obs_type": "ram", "frameskip": 4, "repeat_action_probability": 0.0}
+    run(["-m", "rl_zoo3.enjoy", "--algo", "csa_es", "--env", "ALE/Pong-v5", "-f", "logs", "-n", "50", "--no-render"],
+        cwd=tmp_path)  # fmt: skip
+
+
+def test_atari_fallback_and_env_kwargs_sharing_in_process(tmp_path):
+    """Games without an entry get ``atari:``; the eval env's kwargs follow the YAML unless given on the CLI."""
+    pytest.importorskip("ale_py")
+    import argparse
+
+    zoo.register()
+    import rl_zoo3.import_envs  # noqa: F401  (registers the ALE envs)
+    from rl_zoo3.exp_manager import ExperimentManager
+
+    ram = {"obs_type": "ram", "frameskip": 4, "repeat_action_probability": 0.0}
+    manager = ExperimentManager(argparse.Namespace(env_kwargs=None), "csa_es", "ALE/Breakout-v5", str(tmp_path))
+    hyperparams, _ = manager.read_hyperparameters()
+    assert hyperparams["env_wrapper"] == "sb3_es.wrappers.RamScaleWrapper" and hyperparams["sigma0"] == 1.0
+    manager._preprocess_hyperparams(hyperparams)
+    assert manager.env_kwargs == manager.eval_env_kwargs == manager.args.env_kwargs == ram
+    mine = {"obs_type": "ram"}
+    manager = ExperimentManager(argparse.Namespace(env_kwargs=None), "csa_es", "ALE/Breakout-v5", str(tmp_path),
+                                eval_env_kwargs=mine)  # fmt: skip
+    manager._preprocess_hyperparams(manager.read_hyperparameters()[0])
+    assert manager.eval_env_kwargs == mine and manager.env_kwargs == ram
+
+
 def test_startup_hook_is_lazy_and_idempotent(tmp_path):
     code = (
         "import sys, sb3_es_startup; sb3_es_startup.install(); sb3_es_startup.install();"
@@ -173,6 +220,8 @@ def test_every_env_id_exists():
     expected = {"CartPole-v1", "Acrobot-v1", "Pendulum-v1", "LunarLander-v3", "BipedalWalker-v3", "Humanoid-v4"}
     seen = set()
     for _, env_id, _ in _entries():
+        if env_id in ("default", "atari"):  # rl-zoo3's fallbacks, not env ids
+            continue
         assert env_id in gym.registry, env_id
         seen.add(env_id)
     assert expected <= seen
@@ -182,6 +231,14 @@ def test_every_env_id_exists():
 def test_three_yaml_files_share_the_paper_settings():
     bodies = [(HYPERPARAMS / f"{algo}.yml").read_text().split("\n", 1)[1] for algo in ALGOS]
     assert bodies[0] == bodies[1] == bodies[2]
+
+
+def test_fallback_entries():
+    for algo in ALGOS:
+        params = yaml.safe_load((HYPERPARAMS / f"{algo}.yml").read_text())
+        assert params["default"] == {"n_timesteps": 1e6, "policy": "LinearPolicy", "sigma0": 0.1, "population_size": "default",
+                                     "n_envs": 4, "normalize": "dict(norm_obs=True, norm_reward=False)"}  # fmt: skip
+        assert params["atari"] == params["ALE/Pong-v5"]
 
 
 def test_paper_budgets_and_offsets():

@@ -1,5 +1,5 @@
 # ARS-V2 (sb3-contrib ARS with top directions and observation normalization), the paper's ARS baseline.
-# Source: the paper's appendix (seeds/000_a690d1aa2f9d9c1f.txt), Table "ARS hyperparameters" (alpha = learning_rate, nu = delta_std, N = n_delta, b = n_top); budgets from Table "stats".
+# Source: the appendix of Wong et al., arXiv:2402.06912 (2024), Table "ARS hyperparameters" (alpha = learning_rate, nu = delta_std, N = n_delta, b = n_top); budgets from Table "stats".
 # Use with rl-zoo3: python -m rl_zoo3.train --algo ars --env <env> -conf hyperparams/baselines/ars_v2.yml
 
 CartPole-v1:

@@ -1,5 +1,5 @@
 # DQN with the paper's (CleanRL's) Q-network: 2 ReLU hidden layers of 120 and 84 units.
-# Source: the paper's appendix (seeds/000_a690d1aa2f9d9c1f.txt), Table "DQN architecture" and "DQN hyperparameters" (CleanRL defaults); budgets from Table "stats".
+# Source: the appendix of Wong et al., arXiv:2402.06912 (2024), Table "DQN architecture" and "DQN hyperparameters" (CleanRL defaults); budgets from Table "stats".
 # Use with rl-zoo3: python -m rl_zoo3.train --algo dqn --env <env> -conf hyperparams/baselines/dqn.yml
 
 CartPole-v1:

@@ -1,5 +1,5 @@
 # DQN* (linear): the same settings with a linear Q-network.
-# Source: the paper's appendix (seeds/000_a690d1aa2f9d9c1f.txt), Table "DQN hyperparameters", with the linear Q-network (no hidden layer); budgets from Table "stats".
+# Source: the appendix of Wong et al., arXiv:2402.06912 (2024), Table "DQN hyperparameters", with the linear Q-network (no hidden layer); budgets from Table "stats".
 # Use with rl-zoo3: python -m rl_zoo3.train --algo dqn --env <env> -conf hyperparams/baselines/dqn_linear.yml
 
 CartPole-v1:

@@ -1,5 +1,5 @@
 # PPO with the original actor-critic (separate 64-64 tanh networks); Horizon T = n_steps.
-# Source: the paper's appendix (seeds/000_a690d1aa2f9d9c1f.txt), Table "PPO architecture" and "PPO Hyperparameters" (classic control / MuJoCo columns); budgets from Table "stats".
+# Source: the appendix of Wong et al., arXiv:2402.06912 (2024), Table "PPO architecture" and "PPO Hyperparameters" (classic control / MuJoCo columns); budgets from Table "stats".
 # Use with rl-zoo3: python -m rl_zoo3.train --algo ppo --env <env> -conf hyperparams/baselines/ppo.yml
 
 CartPole-v1:

@@ -1,5 +1,5 @@
 # PPO* (linear): linear actor and linear critic.
-# Source: the paper's appendix (seeds/000_a690d1aa2f9d9c1f.txt), Table "PPO Hyperparameters", with linear actor and critic (no hidden layer); budgets from Table "stats".
+# Source: the appendix of Wong et al., arXiv:2402.06912 (2024), Table "PPO Hyperparameters", with linear actor and critic (no hidden layer); budgets from Table "stats".
 # Use with rl-zoo3: python -m rl_zoo3.train --algo ppo --env <env> -conf hyperparams/baselines/ppo_linear.yml
 
 CartPole-v1:

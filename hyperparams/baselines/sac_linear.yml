@@ -1,7 +1,7 @@
 # SAC* (linear): linear actor and critics.
 # SB3's SAC has one learning rate for actor and critics: 3e-4 (the paper's policy rate; its Q rate was 1e-3).
 # target_entropy 'auto' = -dim(action space), as in the paper.
-# Source: the paper's appendix (seeds/000_a690d1aa2f9d9c1f.txt), Table "SAC hyperparameters", with linear actor and critics (no hidden layer); budgets from Table "stats".
+# Source: the appendix of Wong et al., arXiv:2402.06912 (2024), Table "SAC hyperparameters", with linear actor and critics (no hidden layer); budgets from Table "stats".
 # Use with rl-zoo3: python -m rl_zoo3.train --algo sac --env <env> -conf hyperparams/baselines/sac_linear.yml
 
 Pendulum-v1:
