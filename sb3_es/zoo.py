@@ -119,19 +119,121 @@ _PATCHES = {
 }
 
 
-def fixed_code(loader: Any, name: str) -> Any:
-    """Code of ``rl_zoo3.benchmark`` with ``python enjoy.py`` replaced by ``sys.executable -m rl_zoo3.enjoy``.
+#: the line of ``rl_zoo3.push_to_hub`` before which :func:`sb3_es_model_card` wraps ``generate_model_card``
+_SCRIPT_MAIN = '\nif __name__ == "__main__":\n'
+#: its import of a function that huggingface_sb3 >= 3.1 (sb3-team-hf-integration) renamed, see :func:`hub_metadata`
+_METADATA_IMPORT = "from huggingface_sb3.push_to_hub import _evaluate_agent, _generate_replay, generate_metadata\n"
 
-    Upstream runs ``python enjoy.py`` from the working folder, which exists only in a checkout of
-    the rl-zoo3 repository; with a pip-installed zoo every evaluation fails without this.
+
+def _fix_benchmark(source: str) -> str:
+    return source.replace('["python", "enjoy.py",', '[__import__("sys").executable, "-m", "rl_zoo3.enjoy",')
+
+
+def _fix_record_training(source: str) -> str:
+    command = '"-m", "rl_zoo3.record_video",'
+    return source.replace(f'["python", {command}', f'[__import__("sys").executable, {command}')
+
+
+def _fix_push_to_hub(source: str) -> str:
+    # line numbers stay those of the file: the two statements replace an import line and a blank line
+    source = source.replace(
+        _METADATA_IMPORT,
+        "from huggingface_sb3.push_to_hub import _evaluate_agent, _generate_replay; "
+        'generate_metadata = __import__("sb3_es.zoo", fromlist=["zoo"]).hub_metadata\n',
+    )
+    head, main, tail = source.rpartition("\n" + _SCRIPT_MAIN)
+    if not main or "def generate_model_card(" not in head:
+        return source
+    wrap = '\ngenerate_model_card = __import__("sb3_es.zoo", fromlist=["zoo"]).sb3_es_model_card(generate_model_card)'
+    return head + wrap + main[1:] + tail
+
+
+_SOURCE_FIXES = {
+    "rl_zoo3.benchmark": _fix_benchmark,
+    "rl_zoo3.record_training": _fix_record_training,
+    "rl_zoo3.push_to_hub": _fix_push_to_hub,
+}
+
+
+def fixed_code(loader: Any, name: str) -> Any:
+    """Code of an rl-zoo3 script module with the fixes it needs for our algorithms.
+
+    - ``rl_zoo3.benchmark`` runs ``python enjoy.py`` from the working folder, a file that exists only
+      in a checkout of the rl-zoo3 repository: it runs ``sys.executable -m rl_zoo3.enjoy`` instead.
+    - ``rl_zoo3.record_training`` runs ``python -m rl_zoo3.record_video``, whichever ``python`` is first
+      on ``PATH`` (none on many Linux systems, or another environment's): it uses ``sys.executable``.
+    - ``rl_zoo3.push_to_hub`` imports a function that the installed ``huggingface_sb3`` may not have
+      (:func:`hub_metadata` stands in), and writes a model card that says ``pip install rl_zoo3``,
+      which does not provide our algorithms: :func:`sb3_es_model_card` adds ``pip install sb3-es``.
 
     :param loader: the module's real loader (gives the source and file name)
-    :param name: module name
-    :return: a code object (the unmodified code if upstream changed that line)
+    :param name: module name, a key of ``_SOURCE_FIXES``
+    :return: a code object (the unmodified code if upstream changed the lines we fix)
     """
     source = loader.get_source(name)
-    fixed = source.replace('["python", "enjoy.py",', '[__import__("sys").executable, "-m", "rl_zoo3.enjoy",')
-    return compile(fixed, loader.get_filename(name), "exec")
+    return compile(_SOURCE_FIXES[name](source), loader.get_filename(name), "exec")
+
+
+def hub_metadata(model_name: str, env_id: str, mean_reward: float, std_reward: float) -> dict[str, Any]:
+    """Model card metadata (tags, evaluation result) as the dict ``rl_zoo3.push_to_hub`` expects.
+
+    rl-zoo3 imports ``huggingface_sb3.push_to_hub.generate_metadata``, which sb3-team-hf-integration
+    (the distribution of ``huggingface_sb3`` that rl-zoo3 2.9 installs) renamed to ``_generate_metadata``
+    and made return a ``ModelCardData``: without this, ``rl_zoo3.push_to_hub`` does not even import.
+
+    :param model_name: algorithm class name
+    :param env_id: environment id
+    :param mean_reward: mean test return
+    :param std_reward: its standard deviation
+    :return: metadata for ``huggingface_hub.repocard.metadata_save``
+    """
+    hub = importlib.import_module("huggingface_sb3.push_to_hub")  # the package's attribute is a function of that name
+    if hasattr(hub, "generate_metadata"):
+        return hub.generate_metadata(model_name, env_id, mean_reward, std_reward)
+    return hub._generate_metadata(model_name, env_id, mean_reward, std_reward).to_dict()
+
+
+def sb3_es_card(card: str, algo_name: str, algo_class_name: str) -> str:
+    """The model card rl-zoo3 generated, telling readers to install sb3-es, which provides the algorithm.
+
+    :param card: the card from ``rl_zoo3.push_to_hub.generate_model_card``
+    :param algo_name: zoo key (``csa_es``, ...)
+    :param algo_class_name: class name (``CSAES``, ...)
+    :return: the card with the install commands replaced (or, if upstream changed them, a section added)
+    """
+    install = (
+        f"Install sb3-es, which provides `{algo_class_name}` (`--algo {algo_name}`) and registers it with the RL Zoo,\n"
+        "and the RL Zoo:\n```bash\npip install sb3-es rl_zoo3\n```\n"
+    )
+    upstream = "Install the RL Zoo (with SB3 and SB3-Contrib):\n```bash\npip install rl_zoo3\n```\n"
+    if upstream in card:
+        card = card.replace(upstream, install)
+    else:
+        title, _, rest = card.partition("\n## ")
+        card = f"{title}\n## Install\n\n{install}\n## {rest}" if rest else f"{card}\n## Install\n\n{install}"
+    return card.replace("(`pip install rl_zoo3`)", "(`pip install sb3-es rl_zoo3`)")
+
+
+def sb3_es_model_card(generate: Any) -> Any:
+    """Wrap ``rl_zoo3.push_to_hub.generate_model_card`` so the cards of our algorithms say ``pip install sb3-es``.
+
+    :param generate: upstream ``generate_model_card(algo_name, algo_class_name, organization, env_id, ...)``
+    :return: the same function for other algorithms; for ours, the card goes through :func:`sb3_es_card`
+        and the metadata gets the tags ``sb3-es`` and ``evolution-strategies``
+    """
+    signature = inspect.signature(generate)
+
+    @functools.wraps(generate)
+    def generate_model_card(*args: Any, **kwargs: Any) -> tuple[str, dict[str, Any]]:
+        card, metadata = generate(*args, **kwargs)
+        bound = signature.bind(*args, **kwargs).arguments
+        if bound.get("algo_name") in ZOO_ALGOS:
+            card = sb3_es_card(card, bound["algo_name"], bound.get("algo_class_name", ""))
+            tags = metadata.setdefault("tags", [])
+            tags += [tag for tag in ("sb3-es", "evolution-strategies") if tag not in tags]
+        return card, metadata
+
+    return generate_model_card
 
 
 def patch_module(name: str) -> None:

@@ -13,9 +13,11 @@ import sys
 
 #: modules of rl-zoo3 that get patched right after they are executed
 TARGETS = frozenset({"rl_zoo3.utils", "rl_zoo3.hyperparams_opt", "rl_zoo3.exp_manager"})
-#: script modules whose source is fixed before it runs (``rl_zoo3.benchmark`` calls ``python enjoy.py``,
-#: a file that exists only in a checkout of the rl-zoo3 repository)
-SOURCE_FIXED = frozenset({"rl_zoo3.benchmark"})
+#: script modules whose source is fixed before it runs (``sb3_es.zoo.fixed_code``): ``rl_zoo3.benchmark``
+#: calls ``python enjoy.py``, a file that exists only in a checkout of the rl-zoo3 repository,
+#: ``rl_zoo3.record_training`` calls whichever ``python`` is on PATH, and ``rl_zoo3.push_to_hub``
+#: writes a model card without ``pip install sb3-es``
+SOURCE_FIXED = frozenset({"rl_zoo3.benchmark", "rl_zoo3.record_training", "rl_zoo3.push_to_hub"})
 
 
 def _patch(name: str) -> None:

@@ -3,6 +3,7 @@
 import inspect
 import os
 import re
+import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -23,8 +24,13 @@ HYPERPARAMS = Path(zoo.hyperparams_dir())
 ZOO_KEYS = {"n_timesteps", "policy", "n_envs", "normalize", "env_wrapper", "env_kwargs", "frame_stack", "callback"}
 
 
-def run(args, cwd, timeout=600, check=True):
-    env = dict(os.environ, MPLBACKEND="Agg", PYTHONWARNINGS="ignore")
+#: this checkout's startup hook, ahead of the installed copy (which is only as new as the last install)
+STARTUP = Path(zoo.__file__).resolve().parent.parent / "startup"
+
+
+def run(args, cwd, timeout=600, check=True, env=None):
+    pythonpath = os.pathsep.join(p for p in (str(STARTUP), os.environ.get("PYTHONPATH")) if p)
+    env = dict(os.environ, MPLBACKEND="Agg", PYTHONWARNINGS="ignore", PYTHONPATH=pythonpath, **(env or {}))
     proc = subprocess.run([sys.executable, *args], cwd=cwd, env=env, capture_output=True, text=True, timeout=timeout)
     if check and proc.returncode != 0:
         raise AssertionError(f"{args} failed ({proc.returncode}):\n{proc.stdout[-3000:]}\n{proc.stderr[-3000:]}")
@@ -94,6 +100,80 @@ def test_zoo_benchmark_without_hub(trained):
     table = (trained / "bench" / "benchmark.md").read_text()
     for algo in ALGOS:
         assert re.search(rf"\|{algo}\s*\|CartPole-v1\s*\|", table), table
+
+
+#: runs an rl-zoo3 script (argv[1], its flags after it) with the Hugging Face Hub replaced by the folder "pushed/"
+HUB_STUB = """
+import runpy, shutil, sys
+from pathlib import Path
+import huggingface_hub, huggingface_sb3
+
+pushed = Path("pushed").resolve()
+huggingface_hub.HfApi.create_repo = lambda self, repo_id, **kwargs: f"https://hub.invalid/{repo_id}"
+huggingface_hub.HfApi.snapshot_download = lambda self, repo_id, local_dir, **kwargs: Path(local_dir).mkdir(parents=True)
+huggingface_hub.HfApi.upload_folder = lambda self, repo_id, folder_path, **kw: shutil.copytree(folder_path, pushed / repo_id)
+huggingface_sb3.load_from_hub = lambda repo_id, filename: str(pushed / repo_id / filename)
+sys.argv = sys.argv[1:]
+runpy.run_module(sys.argv[0], run_name="__main__", alter_sys=True)
+"""
+
+
+def test_push_to_hub_and_load_from_hub(trained, tmp_path):
+    """The files push_to_hub would upload (no network: the Hub API is stubbed), its model card, and the way back."""
+    shutil.copytree(trained / "logs" / "csa_es" / "CartPole-v1_1", tmp_path / "logs" / "csa_es" / "CartPole-v1_1")
+    run(["-c", HUB_STUB, "rl_zoo3.push_to_hub", "--algo", "csa_es", "--env", "CartPole-v1", "-f", "logs", "-orga", "me",
+         "--no-render"], cwd=tmp_path)  # fmt: skip
+    repo = tmp_path / "pushed" / "me" / "csa_es-CartPole-v1"
+    files = {p.name for p in repo.iterdir()}
+    assert files == {".gitattributes", "README.md", "args.yml", "config.yml", "env_kwargs.yml", "results.json",
+                     "train_eval_metrics.zip", "vec_normalize.pkl", "csa_es-CartPole-v1.zip",
+                     "csa_es-CartPole-v1"}  # fmt: skip
+    card = (repo / "README.md").read_text()
+    assert "pip install sb3-es rl_zoo3" in card and "`CSAES` (`--algo csa_es`)" in card
+    assert "pip install rl_zoo3\n" not in card and "- sb3-es" in card.split("---")[1]  # tags in the card's metadata
+    source = zoo.ZOO_ALGOS["csa_es"].load(tmp_path / "logs" / "csa_es" / "CartPole-v1_1" / "CartPole-v1.zip")
+    uploaded = zoo.ZOO_ALGOS["csa_es"].load(repo / "csa_es-CartPole-v1.zip")
+    np.testing.assert_array_equal(uploaded.strategy.mean, source.strategy.mean)
+    assert uploaded.strategy.generation == source.strategy.generation
+
+    run(["-c", HUB_STUB, "rl_zoo3.load_from_hub", "--algo", "csa_es", "--env", "CartPole-v1", "-orga", "me", "-f", "hub_logs"],
+        cwd=tmp_path)  # fmt: skip
+    downloaded = tmp_path / "hub_logs" / "csa_es" / "CartPole-v1_1"
+    assert (downloaded / "CartPole-v1" / "vecnormalize.pkl").is_file()
+    downloaded_model = zoo.ZOO_ALGOS["csa_es"].load(downloaded / "CartPole-v1.zip")
+    np.testing.assert_array_equal(downloaded_model.strategy.mean, source.strategy.mean)
+    run(["-m", "rl_zoo3.enjoy", "--algo", "csa_es", "--env", "CartPole-v1", "-f", "hub_logs", "-n", "50", "--no-render"],
+        cwd=tmp_path)  # fmt: skip
+
+
+def test_record_training_and_record_video(tmp_path):
+    """record_training runs record_video for the final model and every checkpoint, then joins the videos with ffmpeg."""
+    bin_dir = tmp_path / "bin"
+    bin_dir.mkdir()
+    ffmpeg = shutil.which("ffmpeg") or pytest.importorskip("imageio_ffmpeg").get_ffmpeg_exe()
+    (bin_dir / "ffmpeg").symlink_to(ffmpeg)
+    (bin_dir / "python").write_text("#!/bin/sh\nexit 3\n")  # a `python` on PATH that is not this interpreter
+    (bin_dir / "python").chmod(0o755)
+    run(["-m", "rl_zoo3.train", "--algo", "csa_es", "--env", "CartPole-v1", "-n", "100", "--save-freq", "100",
+         "-params", "n_envs:1"], cwd=tmp_path)  # fmt: skip
+    run_dir = tmp_path / "logs" / "csa_es" / "CartPole-v1_1"
+    n_checkpoints = len(list(run_dir.glob("rl_model_*_steps.zip")))
+    assert n_checkpoints >= 1
+    run(["-m", "rl_zoo3.record_training", "--algo", "csa_es", "--env", "CartPole-v1", "-f", "logs", "-n", "20"],
+        cwd=tmp_path, env={"PATH": f"{bin_dir}{os.pathsep}{os.environ['PATH']}"})  # fmt: skip
+    videos = run_dir / "videos"
+    assert len(list(videos.glob("checkpoint-*.mp4"))) == n_checkpoints and len(list(videos.glob("final-model-*.mp4"))) == 1
+    assert (videos / "training.mp4").stat().st_size > 1000
+
+
+def test_track_with_wandb_offline(tmp_path):
+    """--track: W&B (offline, nothing leaves the machine) receives our TensorBoard scalars."""
+    pytest.importorskip("wandb")
+    run(["-m", "rl_zoo3.train", "--algo", "csa_es", "--env", "CartPole-v1", "-n", "200", "--track", "--log-interval", "1"],
+        cwd=tmp_path, env={"WANDB_MODE": "offline", "WANDB_SILENT": "true"})  # fmt: skip
+    (records,) = tmp_path.glob("wandb/offline-run-*/run-*.wandb")
+    data = records.read_bytes()
+    assert b"train/sigma" in data and b"rollout/ep_rew_mean" in data and b"csa_es" in data
 
 
 def test_optimize_samples_sigma0_and_population_size(tmp_path):
