@@ -146,6 +146,25 @@ def test_push_to_hub_and_load_from_hub(trained, tmp_path):
         cwd=tmp_path)  # fmt: skip
 
 
+def test_model_card_for_our_algos_only(monkeypatch):
+    import importlib
+
+    hub = importlib.import_module("huggingface_sb3.push_to_hub")
+    metadata = zoo.hub_metadata("CSAES", "CartPole-v1", 500.0, 0.0)
+    assert metadata["library_name"] == "stable-baselines3" and "CartPole-v1" in metadata["tags"] and "model-index" in metadata
+    monkeypatch.setattr(hub, "generate_metadata", lambda *args: {"tags": list(args[:2])}, raising=False)
+    assert zoo.hub_metadata("CSAES", "CartPole-v1", 1.0, 0.0) == {"tags": ["CSAES", "CartPole-v1"]}  # huggingface-sb3 <= 3.0
+
+    def upstream(algo_name, algo_class_name, organization, env_id, mean_reward, std_reward, hyperparams, env_kwargs):
+        return f"# {algo_class_name}\nintro\n## Usage\npip install rl_zoo3\n", {"tags": ["x"]}
+
+    card, meta = zoo.sb3_es_model_card(upstream)("cma_es", "CMAES", "me", "Pendulum-v1", 0.0, 0.0, {}, {})
+    assert card.startswith("# CMAES\nintro\n## Install\n") and "pip install sb3-es rl_zoo3" in card  # upstream text changed
+    assert meta["tags"] == ["x", "sb3-es", "evolution-strategies"]
+    ppo = ("ppo", "PPO", "me", "Pendulum-v1", 0.0, 0.0, {}, {})
+    assert zoo.sb3_es_model_card(upstream)(*ppo) == upstream(*ppo)  # other algorithms keep upstream's card
+
+
 def test_record_training_and_record_video(tmp_path):
     """record_training runs record_video for the final model and every checkpoint, then joins the videos with ffmpeg."""
     bin_dir = tmp_path / "bin"
