@@ -86,13 +86,13 @@ def test_num_timesteps_and_on_step_per_vec_step(n_envs):
     cb = CountingCallback()
     model.learn(1500, callback=cb)
     assert model.num_timesteps >= 1500
-    # num_timesteps counts the environment steps of candidate episodes (idle slots are not counted)
-    assert model.num_timesteps == sum(ep["l"] for ep in model.ep_info_buffer)
     assert len(model.ep_info_buffer) == 6 * model.strategy.generation
-    # one on_step per VecEnv step: at least num_timesteps / n_envs calls, increasing by 1..n_envs each
-    assert cb.calls >= model.num_timesteps / n_envs
-    steps = np.diff([0, *cb.seen_timesteps])
-    assert steps.min() >= 1 and steps.max() <= n_envs
+    # as with PPO: num_timesteps grows by n_envs per on_step; each generation's last callback step counts
+    # n_envs even when it holds fewer environment steps (slots idle at the end of the generation)
+    lengths = np.array([ep["l"] for ep in model.ep_info_buffer]).reshape(-1, 6)
+    assert model.num_timesteps == sum(-(-int(gen.sum()) // n_envs) * n_envs for gen in lengths)
+    assert cb.calls == model.num_timesteps // n_envs
+    np.testing.assert_array_equal(np.diff([0, *cb.seen_timesteps]), n_envs)
     assert cb.rollouts == model.strategy.generation
 
 
@@ -220,10 +220,11 @@ def test_observation_moments_are_exact_and_slot_independent():
 
 
 def test_unsupported_vec_env_wrapper():
-    from stable_baselines3.common.vec_env import VecFrameStack
+    from stable_baselines3.common.vec_env import VecCheckNan
 
-    with pytest.raises(ValueError, match="Unsupported VecEnv wrapper VecFrameStack"):
-        CSAES("LinearPolicy", VecFrameStack(make_vec_env("CartPole-v1"), n_stack=2))
+    with pytest.raises(ValueError, match=r"Unsupported VecEnv wrapper VecCheckNan.*supported: VecNormalize, VecFrameStack, "
+                       r"VecTransposeImage, VecMonitor"):  # fmt: skip
+        CSAES("LinearPolicy", VecCheckNan(make_vec_env("CartPole-v1")))
 
 
 @pytest.mark.parametrize("algo", ALGOS)

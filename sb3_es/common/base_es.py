@@ -26,10 +26,13 @@ import torch as th
 from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.running_mean_std import RunningMeanStd
+from stable_baselines3.common.monitor import Monitor
 from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback
 from stable_baselines3.common.utils import safe_mean
 
+from sb3_es.common.callback_steps import CallbackSteps
 from sb3_es.common.evaluation import RolloutResult, check_vec_env, evaluate_candidates, merge_obs_moments
+from sb3_es.common.vec_slots import ObsChain
 from sb3_es.common.workers import WORKER_BACKENDS, WorkerSpec, make_env_factory, make_worker_pool
 from sb3_es.policies import LinearPolicy, MlpPolicy, check_spaces
 from sb3_es.strategies import EvolutionStrategy, resolve_population_size
@@ -202,45 +205,43 @@ class BaseES(BaseAlgorithm):
         return self
 
     def _run_generation(self, callback: BaseCallback) -> bool:
-        """Ask, evaluate, tell. Returns False when a callback stopped training (the generation is dropped)."""
+        """Ask, evaluate, tell. Returns False when a callback stopped training.
+
+        ``on_step`` comes once per ``n_envs`` environment steps (:mod:`sb3_es.common.callback_steps`), live
+        in-process, replayed after the generation with workers. A stop before the generation's last callback
+        step drops the generation (the strategy stays at the last update), in-process and with workers alike.
+        """
         assert self.env is not None
         candidates = self.strategy.ask()
         task_seeds = self._episode_rng.integers(0, 2**31 - 1, size=(len(candidates), self.n_eval_episodes))
         obs_rms = self._obs_statistics_snapshot()  # frozen for the whole generation
         callback.on_rollout_start()
-
-        def step_hook(new_obs: np.ndarray, rewards: np.ndarray, dones: np.ndarray, infos: list, n_active: int) -> bool:
-            self.num_timesteps += n_active  # environment steps spent on candidate episodes
-            callback.update_locals({"new_obs": new_obs, "rewards": rewards, "dones": dones, "infos": infos})
-            return callback.on_step()
-
+        chain = ObsChain(self.env)
+        steps = CallbackSteps(self, callback, self.env.num_envs, chain.monitors)
         if self.n_workers > 1:
             result = self._workers().evaluate(candidates, task_seeds, obs_rms)
-            self._replay_steps(result, callback)
+            self._replay_steps(result, steps)
         else:
-            result = evaluate_candidates(self.env, self.policy, candidates, task_seeds, step_hook)
+            result = evaluate_candidates(self.env, self.policy, candidates, task_seeds, steps.vec_step)
+            steps.finish(result.completed)
         callback.on_rollout_end()
-        if not result.completed:
+        if steps.dropped:
             return False
         self._update_obs_statistics(result)
         self._tell(candidates, result, obs_rms)
-        return not result.stop_requested
+        return not steps.stopped
 
     # ------------------------------------------------------------------ workers
     def _workers(self) -> Any:
         """The worker pool, started on first use (closed by ``learn`` when it returns)."""
         if self._worker_pool is None:
             assert self.env is not None
-            vec_normalize = self.get_vec_normalize_env()
-            normalize = None
-            if vec_normalize is not None and vec_normalize.norm_obs:
-                normalize = {"clip_obs": vec_normalize.clip_obs, "epsilon": vec_normalize.epsilon}
             spec = WorkerSpec(
                 env_factory=make_env_factory(self.env, self.env_factory),
                 n_slots=self.env.num_envs,
                 policy_class=type(self.policy),
                 policy_kwargs=self.policy._get_constructor_parameters(),
-                normalize=normalize,
+                wrappers=ObsChain(self.env).worker_wrappers(),
             )
             self._worker_pool = make_worker_pool(self.worker_backend, self.n_workers, spec, self.ray_address)
         return self._worker_pool
@@ -258,20 +259,11 @@ class BaseES(BaseAlgorithm):
         rms = vec_normalize.obs_rms
         return rms.mean.copy(), rms.var.copy(), rms.count
 
-    def _replay_steps(self, result: RolloutResult, callback: BaseCallback) -> None:
-        """After a generation on workers: ``on_step`` for its steps, ``n_envs`` environment steps at a time."""
+    def _replay_steps(self, result: RolloutResult, steps: CallbackSteps) -> None:
+        """After a generation on workers: its ``on_step`` calls, as the in-process run makes them."""
         assert self.env is not None
-        n_envs = self.env.num_envs
-        dones, infos, rewards = np.zeros(n_envs, dtype=bool), [{} for _ in range(n_envs)], np.zeros(n_envs)
-        remaining = result.n_steps
-        while remaining > 0:
-            step = min(n_envs, remaining)
-            remaining -= step
-            self.num_timesteps += step
-            callback.update_locals({"new_obs": None, "rewards": rewards, "dones": dones, "infos": infos})
-            if not callback.on_step():
-                result.stop_requested = True
-                return
+        # the workers' envs have no Monitor: give the callbacks the info["episode"] the training env's would
+        steps.replay(result, add_episode=bool(ObsChain(self.env).base.env_is_wrapped(Monitor)[0]))
 
     def _update_obs_statistics(self, result: RolloutResult) -> None:
         """Merge the generation's observation moments into the training VecNormalize (if it is training)."""

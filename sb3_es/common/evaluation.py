@@ -22,8 +22,9 @@ from dataclasses import dataclass
 
 import numpy as np
 from stable_baselines3.common.running_mean_std import RunningMeanStd
-from stable_baselines3.common.vec_env import DummyVecEnv, VecEnv, VecEnvWrapper, VecNormalize
+from stable_baselines3.common.vec_env import VecEnv, VecNormalize
 
+from sb3_es.common.vec_slots import ObsChain, SlotStepper
 from sb3_es.policies import LinearPolicy
 
 #: called after every VecEnv step with (new_obs, rewards, dones, infos, n_active_slots); False stops the rollout
@@ -39,6 +40,9 @@ class RolloutResult:
     :param obs_moments: per task (count, mean, var) of the raw observations, or None without VecNormalize
     :param completed: False when the step hook asked to stop before every episode ended
     :param stop_requested: the step hook returned False (possibly on the very last step)
+    :param first_obs: per task its first observation as the policy sees it (only with ``record_episodes``)
+    :param final_infos: per task the info dict of its last step, with ``terminal_observation`` and
+        ``TimeLimit.truncated`` as SB3's VecEnvs add them (only with ``record_episodes``)
     """
 
     returns: np.ndarray
@@ -46,6 +50,8 @@ class RolloutResult:
     obs_moments: tuple[np.ndarray, np.ndarray, np.ndarray] | None
     completed: bool = True
     stop_requested: bool = False
+    first_obs: np.ndarray | None = None
+    final_infos: list[dict] | None = None
 
     @property
     def n_steps(self) -> int:
@@ -58,56 +64,8 @@ class RolloutResult:
 
 
 def check_vec_env(env: VecEnv) -> VecNormalize | None:
-    """Return the VecNormalize of ``env`` (or None); raise for other VecEnv wrappers (they keep slot state)."""
-    vec_normalize = None
-    while isinstance(env, VecEnvWrapper):
-        if isinstance(env, VecNormalize) and vec_normalize is None:
-            vec_normalize = env
-        else:
-            raise ValueError(
-                f"Unsupported VecEnv wrapper {type(env).__name__}: ES rollouts reset slots one by one, "
-                "so only VecNormalize (outermost, once) can wrap the DummyVecEnv/SubprocVecEnv"
-            )
-        env = env.venv
-    return vec_normalize
-
-
-class _Slots:
-    """Steps the slots of the base VecEnv without auto-reset semantics getting in the way.
-
-    For a DummyVecEnv the gymnasium envs are stepped directly (no auto-reset that a seeded reset
-    would redo, no copies of the info dicts); any other VecEnv goes through its own step, and
-    its auto-reset observation is replaced by the seeded reset of the next task.
-    """
-
-    def __init__(self, base: VecEnv) -> None:
-        self.base = base
-        self.envs = base.envs if isinstance(base, DummyVecEnv) else None
-        n = base.num_envs
-        self.rewards = np.zeros(n)
-        self.dones = np.zeros(n, dtype=bool)
-
-    def reset(self, slot: int, seed: int) -> np.ndarray:
-        if self.envs is not None:
-            return self.envs[slot].reset(seed=seed)[0]
-        return self.base.env_method("reset", seed=seed, indices=[slot])[0][0]
-
-    def step(self, actions: np.ndarray, obs: np.ndarray, active: np.ndarray) -> tuple[np.ndarray, np.ndarray, list]:
-        """Write the raw next observations into ``obs``; return rewards, dones, infos.
-
-        A DummyVecEnv steps only the ``active`` slots; another VecEnv steps all (idle ones auto-reset).
-        """
-        if self.envs is None:
-            new_obs, rewards, dones, infos = self.base.step(actions)
-            obs[:] = new_obs
-            return rewards, dones, infos
-        infos: list = [{} for _ in self.envs]
-        self.rewards[:] = 0.0
-        self.dones[:] = False
-        for i in np.flatnonzero(active):
-            obs[i], self.rewards[i], terminated, truncated, infos[i] = self.envs[i].step(actions[i])
-            self.dones[i] = terminated or truncated
-        return self.rewards, self.dones, infos
+    """Return the VecNormalize of ``env`` (or None); raise a ValueError for an unsupported VecEnv wrapper."""
+    return ObsChain(env).vec_normalize
 
 
 def merge_obs_moments(rms: RunningMeanStd, moments: tuple[np.ndarray, np.ndarray, np.ndarray]) -> None:
@@ -124,75 +82,88 @@ def evaluate_candidates(
     candidates: np.ndarray,
     task_seeds: np.ndarray,
     step_hook: StepHook | None = None,
+    record_episodes: bool = False,
 ) -> RolloutResult:
     """Run one episode per entry of ``task_seeds`` (shape (n_candidates, n_episodes)) for every candidate.
 
-    :param env: DummyVecEnv/SubprocVecEnv, optionally wrapped in VecNormalize (its statistics are
-        used frozen; the rewards are read unnormalized)
+    :param env: a VecEnv (DummyVecEnv, SubprocVecEnv, ...), optionally wrapped in the wrappers of
+        :data:`~sb3_es.common.vec_slots.SUPPORTED_WRAPPERS` (VecNormalize statistics are used frozen;
+        the rewards are read unnormalized)
     :param policy: policy whose ``batch_actions`` maps weights and observations to actions
     :param candidates: (n_candidates, policy.n_params) weight vectors
     :param task_seeds: (n_candidates, n_episodes) reset seed of every episode
-    :param step_hook: called after every VecEnv step; returning False stops early
+    :param step_hook: called after every VecEnv step with the observations as the policy sees them (at an
+        episode end the next episode's first one, the last one in ``info["terminal_observation"]``);
+        returning False stops early
+    :param record_episodes: also return every task's first observation and last info dict
     :return: returns, lengths and observation moments per task
     """
     task_seeds = np.asarray(task_seeds)
     n_candidates, n_episodes = task_seeds.shape
     if len(candidates) != n_candidates:
         raise ValueError(f"task_seeds has {n_candidates} rows for {len(candidates)} candidates")
-    vec_normalize = check_vec_env(env)
-    base = vec_normalize.venv if vec_normalize is not None else env
+    chain = ObsChain(env)
+    base = chain.base
+    vec_normalize = chain.vec_normalize
     track = vec_normalize is not None and vec_normalize.norm_obs
     n_tasks, n_envs = n_candidates * n_episodes, env.num_envs
     flat_seeds = task_seeds.reshape(-1)
     returns = np.zeros(n_tasks)
     lengths = np.zeros(n_tasks, dtype=np.int64)
-    obs_dim = int(np.prod(env.observation_space.shape))
+    obs_dim = int(np.prod(vec_normalize.observation_space.shape)) if track else 0  # type: ignore[union-attr]
     sums = np.zeros((n_tasks, obs_dim)) if track else None
     squares = np.zeros((n_tasks, obs_dim)) if track else None
+    first_obs: list[np.ndarray | None] = [None] * n_tasks
+    final_infos: list[dict] = [{} for _ in range(n_tasks)]
 
-    slots = _Slots(base)
+    slots = SlotStepper(base)
     slot_task = np.full(n_envs, -1, dtype=np.int64)
     slot_weights = np.zeros((n_envs, policy.n_params))
     layers = policy.layer_views(slot_weights)
     ep_return = np.zeros(n_envs)
     ep_length = np.zeros(n_envs, dtype=np.int64)
-    raw_obs = np.zeros((n_envs, *env.observation_space.shape), dtype=env.observation_space.dtype)
+    raw_obs = np.zeros((n_envs, *base.observation_space.shape), dtype=base.observation_space.dtype)
     next_task = 0
 
-    def start(slot: int) -> None:
-        """Give ``slot`` the next task (seeded reset) or leave it idle with zero weights."""
+    def start(slot: int) -> np.ndarray:
+        """Give ``slot`` the next task (seeded reset) or leave it idle with zero weights; its policy observation."""
         nonlocal next_task
         ep_return[slot] = 0.0
         ep_length[slot] = 0
         if next_task >= n_tasks:
             slot_task[slot] = -1
             slot_weights[slot] = 0.0
-            return
+            return chain.restart(slot, raw_obs[slot])[0]
         task = slot_task[slot] = next_task
         next_task += 1
         slot_weights[slot] = candidates[task // n_episodes]
         raw_obs[slot] = slots.reset(slot, int(flat_seeds[task]))
+        row, norm_input = chain.restart(slot, raw_obs[slot])
         if track:
-            flat = raw_obs[slot].reshape(-1).astype(np.float64)
+            flat = norm_input.reshape(-1).astype(np.float64)  # type: ignore[union-attr]
             sums[task] += flat  # type: ignore[index]
             squares[task] += flat * flat  # type: ignore[index]
+        if record_episodes:
+            first_obs[task] = row.copy()
+        return row
 
-    for slot in range(n_envs):
-        start(slot)
+    initial = [start(slot) for slot in range(n_envs)]
+    obs = raw_obs if chain.identity else np.stack(initial)
     n_running = int(np.count_nonzero(slot_task >= 0))
     stop_requested = False
     while n_running > 0 and not stop_requested:
         active = slot_task >= 0
         n_active = n_running
-        obs = vec_normalize.normalize_obs(raw_obs) if vec_normalize is not None else raw_obs
         actions = policy.batch_actions(layers, obs)
         rewards, dones, infos = slots.step(actions, raw_obs, active)
+        obs = raw_obs if chain.identity else chain.observe(raw_obs)
         ep_return += rewards
         ep_length += 1
         if track:
             counted = active & ~dones
             tasks = slot_task[counted]
-            flat = raw_obs[counted].reshape(len(tasks), obs_dim)
+            norm_input = raw_obs if chain.norm_input is None else chain.norm_input
+            flat = norm_input[counted].reshape(len(tasks), obs_dim)
             sums[tasks] += flat  # type: ignore[index]
             squares[tasks] += flat.astype(np.float64) ** 2  # type: ignore[index]
         if dones.any():
@@ -200,10 +171,14 @@ def evaluate_candidates(
                 task = slot_task[slot]
                 returns[task] = ep_return[slot]
                 lengths[task] = ep_length[slot]
-                start(slot)
+                info = infos[slot]
+                info["TimeLimit.truncated"] = bool(slots.truncated[slot])
+                info["terminal_observation"] = obs[slot].copy()
+                final_infos[task] = info
+                obs[slot] = start(slot)
                 n_running += int(slot_task[slot] >= 0) - 1
         if step_hook is not None:
-            stop_requested = not step_hook(raw_obs, rewards, dones, infos, n_active)
+            stop_requested = not step_hook(obs, rewards, dones, infos, n_active)
     moments = None
     if track:
         # the reset observation and every non-terminal next observation: `length` observations per task;
@@ -212,7 +187,12 @@ def evaluate_candidates(
         safe = np.maximum(counts, 1)[:, None]
         means = sums / safe  # type: ignore[operator]
         variances = np.maximum(squares / safe - means**2, 0.0)  # type: ignore[operator]
-        shape = env.observation_space.shape
+        shape = vec_normalize.observation_space.shape  # type: ignore[union-attr]
         moments = (counts, means.reshape(-1, *shape), variances.reshape(-1, *shape))
     shape2 = (n_candidates, n_episodes)
-    return RolloutResult(returns.reshape(shape2), lengths.reshape(shape2), moments, n_running == 0, stop_requested)
+    result = RolloutResult(returns.reshape(shape2), lengths.reshape(shape2), moments, n_running == 0, stop_requested)
+    if record_episodes:
+        if all(row is not None for row in first_obs):
+            result.first_obs = np.stack(first_obs)  # type: ignore[arg-type]
+        result.final_infos = final_infos
+    return result

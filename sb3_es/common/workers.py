@@ -23,6 +23,7 @@ import gymnasium as gym
 import numpy as np
 
 from sb3_es.common.evaluation import RolloutResult, evaluate_candidates
+from sb3_es.common.vec_slots import build_worker_vec_env
 
 #: environment variables that pin BLAS / OpenMP pools to one thread inside workers
 SINGLE_THREAD_ENV = {v: "1" for v in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "NUMEXPR_NUM_THREADS")}
@@ -99,29 +100,27 @@ class WorkerSpec:
     n_slots: int
     policy_class: type
     policy_kwargs: dict[str, Any]
-    normalize: dict[str, Any] | None  # VecNormalize settings (clip_obs, epsilon) or None
+    wrappers: list[tuple[str, dict[str, Any]]]  # VecEnv wrappers to rebuild (ObsChain.worker_wrappers)
 
 
 class WorkerState:
     """The environments and policy of one worker; also the body of a Ray actor."""
 
     def __init__(self, spec_bytes: bytes) -> None:
-        from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
+        from stable_baselines3.common.vec_env import DummyVecEnv, unwrap_vec_normalize
 
         spec: WorkerSpec = cloudpickle.loads(spec_bytes)
         pin_threads()
-        env = DummyVecEnv([spec.env_factory] * spec.n_slots)
-        if spec.normalize is not None:
-            env = VecNormalize(env, training=False, norm_obs=True, norm_reward=False, **spec.normalize)
-        self.env = env
+        self.env = build_worker_vec_env(DummyVecEnv([spec.env_factory] * spec.n_slots), spec.wrappers)
+        self.vec_normalize = unwrap_vec_normalize(self.env)
         self.policy = spec.policy_class(**spec.policy_kwargs)
 
     def evaluate(self, candidates: np.ndarray, task_seeds: np.ndarray, obs_rms: tuple | None) -> tuple:
         if obs_rms is not None:
-            rms = self.env.obs_rms
+            rms = self.vec_normalize.obs_rms
             rms.mean, rms.var, rms.count = obs_rms
-        result = evaluate_candidates(self.env, self.policy, candidates, task_seeds)
-        return result.returns, result.lengths, result.obs_moments
+        result = evaluate_candidates(self.env, self.policy, candidates, task_seeds, record_episodes=True)
+        return result.returns, result.lengths, result.obs_moments, result.first_obs, result.final_infos
 
 
 def _process_main(conn: Connection, spec_bytes: bytes) -> None:
@@ -165,7 +164,9 @@ def _merge(parts: list[tuple]) -> RolloutResult:
     moments = None
     if parts[0][2] is not None:
         moments = tuple(np.concatenate([p[2][i] for p in parts]) for i in range(3))
-    return RolloutResult(returns, lengths, moments)  # type: ignore[arg-type]
+    first_obs = np.concatenate([p[3] for p in parts])
+    final_infos = [info for p in parts for info in p[4]]
+    return RolloutResult(returns, lengths, moments, first_obs=first_obs, final_infos=final_infos)  # type: ignore[arg-type]
 
 
 class ProcessWorkerPool:

@@ -1,0 +1,228 @@
+"""The VecEnv under ES rollouts: its slots stepped one by one, and its wrappers' observation transforms.
+
+ES rollouts give every slot its own seeded episodes and leave slots idle at the end of a generation,
+so they never call ``VecEnv.step``/``reset`` (that would auto-reset slots, step idle ones and let
+phantom episodes reach Monitor files and callbacks). Instead:
+
+* :class:`SlotStepper` steps and resets the base VecEnv's slots individually, and only the active
+  ones: a DummyVecEnv's gymnasium envs directly, a SubprocVecEnv's through its pipes (in parallel),
+  any other VecEnv through ``env_method``;
+* :class:`ObsChain` applies the observation transforms of the supported VecEnv wrappers
+  (:data:`SUPPORTED_WRAPPERS`) slot by slot, with a frame stack per slot that restarts at the slot's
+  reset. VecMonitor episodes are recorded by the caller at real episode ends
+  (:func:`record_vec_monitor_episode`).
+"""
+
+from __future__ import annotations
+
+import time
+from typing import Any
+
+import numpy as np
+from stable_baselines3.common.vec_env import (
+    DummyVecEnv,
+    SubprocVecEnv,
+    VecEnv,
+    VecEnvWrapper,
+    VecFrameStack,
+    VecMonitor,
+    VecNormalize,
+    VecTransposeImage,
+)
+
+#: VecEnv wrappers ES rollouts support (any order; VecNormalize at most once)
+SUPPORTED_WRAPPERS = ("VecNormalize", "VecFrameStack", "VecTransposeImage", "VecMonitor")
+
+
+class SlotStepper:
+    """Steps and resets single slots of a base (unwrapped) VecEnv, without its auto-reset.
+
+    :param base: the DummyVecEnv, SubprocVecEnv or other VecEnv under the wrappers
+    """
+
+    def __init__(self, base: VecEnv) -> None:
+        self.base = base
+        self.envs = base.envs if isinstance(base, DummyVecEnv) else None
+        self.remotes = base.remotes if isinstance(base, SubprocVecEnv) else None
+        n = base.num_envs
+        self.rewards = np.zeros(n)
+        self.dones = np.zeros(n, dtype=bool)
+        self.truncated = np.zeros(n, dtype=bool)
+
+    def reset(self, slot: int, seed: int) -> np.ndarray:
+        """``reset(seed=seed)`` of one slot; returns its observation."""
+        if self.envs is not None:
+            return self.envs[slot].reset(seed=seed)[0]
+        if self.remotes is not None:
+            self.remotes[slot].send(("reset", (seed, None)))
+            return self.remotes[slot].recv()[0]
+        return self.base.env_method("reset", seed=seed, indices=[slot])[0][0]
+
+    def step(self, actions: np.ndarray, obs: np.ndarray, active: np.ndarray) -> tuple[np.ndarray, np.ndarray, list]:
+        """Step the ``active`` slots only; write their raw next observations into ``obs``.
+
+        :return: rewards, dones (idle slots: 0 and False) and the info dicts (idle slots: empty)
+        """
+        n = len(active)
+        infos: list = [{} for _ in range(n)]
+        self.rewards[:] = 0.0
+        self.dones[:] = False
+        indices = np.flatnonzero(active)
+        if self.envs is not None:
+            for i in indices:
+                obs[i], self.rewards[i], terminated, truncated, infos[i] = self.envs[i].step(actions[i])
+                self.dones[i] = terminated or truncated
+                self.truncated[i] = truncated and not terminated
+            return self.rewards, self.dones, infos
+        if self.remotes is not None:  # the SubprocVecEnv worker calls env.step itself (no auto-reset), all in parallel
+            for i in indices:
+                self.remotes[i].send(("env_method", ("step", (actions[i],), {})))
+            results = [(i, self.remotes[i].recv()) for i in indices]
+        else:
+            results = [(i, self.base.env_method("step", actions[i], indices=[int(i)])[0]) for i in indices]
+        for i, (next_obs, reward, terminated, truncated, info) in results:
+            obs[i], self.rewards[i], infos[i] = next_obs, reward, info
+            self.dones[i] = terminated or truncated
+            self.truncated[i] = truncated and not terminated
+        return self.rewards, self.dones, infos
+
+
+class _FrameStack:
+    """Per-slot frame stack of a VecFrameStack: shifted at every step, zeroed and restarted at the slot's reset."""
+
+    def __init__(self, wrapper: VecFrameStack) -> None:
+        stacked = wrapper.stacked_obs
+        self.channels_first = bool(stacked.channels_first)
+        self.stack_axis = 1 if self.channels_first else -1  # of a batch of observations
+        self.buffer = np.zeros((wrapper.num_envs, *stacked.stacked_shape), dtype=wrapper.observation_space.dtype)
+
+    def _put_last(self, target: np.ndarray, frame: np.ndarray) -> None:
+        width = frame.shape[self.stack_axis]
+        if self.channels_first:
+            target[:, -width:] = frame
+        else:
+            target[..., -width:] = frame
+
+    def push(self, frames: np.ndarray) -> np.ndarray:
+        self.buffer = np.roll(self.buffer, -frames.shape[self.stack_axis], axis=self.stack_axis)
+        self._put_last(self.buffer, frames)
+        return self.buffer
+
+    def restart(self, slot: int, frame: np.ndarray) -> np.ndarray:
+        row = self.buffer[slot : slot + 1]
+        row[...] = 0
+        self._put_last(row, frame)
+        return row
+
+
+class ObsChain:
+    """The observation transforms between the base VecEnv and the policy, innermost first.
+
+    :param env: a VecEnv wrapped in any of :data:`SUPPORTED_WRAPPERS` (VecNormalize at most once)
+    :raises ValueError: for any other wrapper, naming it and the supported ones
+    """
+
+    def __init__(self, env: VecEnv) -> None:
+        stages: list[tuple[str, Any]] = []
+        self.vec_normalize: VecNormalize | None = None
+        self.monitors: list[VecMonitor] = []
+        self.env = env
+        while isinstance(env, VecEnvWrapper):
+            if isinstance(env, VecNormalize):
+                if self.vec_normalize is not None:
+                    raise ValueError("VecNormalize wraps the env twice: ES rollouts support one VecNormalize")
+                self.vec_normalize = env
+                if env.norm_obs:
+                    stages.append(("normalize", env))
+            elif isinstance(env, VecMonitor):
+                self.monitors.append(env)
+            elif isinstance(env, VecTransposeImage):
+                if not env.skip:
+                    stages.append(("transpose", env))
+            elif isinstance(env, VecFrameStack):
+                stages.append(("stack", _FrameStack(env)))
+            else:
+                raise ValueError(
+                    f"Unsupported VecEnv wrapper {type(env).__name__}: ES rollouts step and reset slots one by one, "
+                    f"so only these VecEnv wrappers are supported: {', '.join(SUPPORTED_WRAPPERS)} "
+                    "(VecNormalize at most once)"
+                )
+            env = env.venv
+        self.base = env
+        self.stages = stages[::-1]
+        self.monitors.reverse()
+        #: the observations VecNormalize sees (what its statistics count), set by observe/restart
+        self.norm_input: np.ndarray | None = None
+
+    @property
+    def identity(self) -> bool:
+        """No transform: the policy sees the base VecEnv's observations."""
+        return not self.stages
+
+    def observe(self, raw_obs: np.ndarray) -> np.ndarray:
+        """Observations of all slots after a step (frame stacks shifted) as the policy sees them."""
+        x = raw_obs
+        for kind, stage in self.stages:
+            if kind == "normalize":
+                self.norm_input = x
+                x = stage.normalize_obs(x)
+            elif kind == "transpose":
+                x = stage.transpose_observations(x)
+            else:
+                x = stage.push(x)
+        return x
+
+    def restart(self, slot: int, raw_row: np.ndarray) -> tuple[np.ndarray, np.ndarray | None]:
+        """After a reset of ``slot``: its observation as the policy sees it, and as VecNormalize sees it."""
+        x = raw_row[None]
+        norm_input = None
+        for kind, stage in self.stages:
+            if kind == "normalize":
+                norm_input = x[0]
+                x = stage.normalize_obs(x)
+            elif kind == "transpose":
+                x = stage.transpose_observations(x)
+            else:
+                x = stage.restart(slot, x)
+        return x[0], norm_input
+
+    def worker_wrappers(self) -> list[tuple[str, dict[str, Any]]]:
+        """What a worker needs to rebuild these transforms on its own DummyVecEnv (innermost first)."""
+        described = []
+        env = self.env
+        while isinstance(env, VecEnvWrapper):
+            if isinstance(env, VecNormalize) and env.norm_obs:
+                described.append(("VecNormalize", {"clip_obs": env.clip_obs, "epsilon": env.epsilon}))
+            elif isinstance(env, VecTransposeImage) and not env.skip:
+                described.append(("VecTransposeImage", {}))
+            elif isinstance(env, VecFrameStack):
+                order = "first" if env.stacked_obs.channels_first else "last"
+                described.append(("VecFrameStack", {"n_stack": env.stacked_obs.n_stack, "channels_order": order}))
+            env = env.venv
+        return described[::-1]
+
+
+def build_worker_vec_env(base: VecEnv, wrappers: list[tuple[str, dict[str, Any]]]) -> VecEnv:
+    """Wrap a worker's DummyVecEnv as :meth:`ObsChain.worker_wrappers` described (VecNormalize frozen)."""
+    env = base
+    for name, kwargs in wrappers:
+        if name == "VecNormalize":
+            env = VecNormalize(env, training=False, norm_obs=True, norm_reward=False, **kwargs)
+        elif name == "VecTransposeImage":
+            env = VecTransposeImage(env)
+        elif name == "VecFrameStack":
+            env = VecFrameStack(env, **kwargs)
+        else:  # pragma: no cover
+            raise ValueError(f"unknown worker wrapper {name!r}")
+    return env
+
+
+def record_vec_monitor_episode(monitor: VecMonitor, info: dict, episode_return: float, length: int) -> None:
+    """Do what VecMonitor does at a real episode end: ``info["episode"]``, its count and its results file."""
+    episode = {"r": episode_return, "l": length, "t": round(time.time() - monitor.t_start, 6)}
+    for key in monitor.info_keywords:
+        episode[key] = info[key]
+    info["episode"] = episode
+    monitor.episode_count += 1
+    if monitor.results_writer:
+        monitor.results_writer.write_row(episode)
