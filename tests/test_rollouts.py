@@ -14,6 +14,7 @@ from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.vec_env import (
     DummyVecEnv,
     SubprocVecEnv,
+    VecEnv,
     VecFrameStack,
     VecMonitor,
     VecNormalize,
@@ -182,6 +183,48 @@ def test_subproc_vec_env_has_no_phantom_episodes(tmp_path):
     assert model.num_timesteps == reference.num_timesteps
     np.testing.assert_array_equal(model.strategy.mean, reference.strategy.mean)
     assert mp.active_children() == []
+
+
+class _OtherVecEnv(VecEnv):
+    """A VecEnv that is neither a DummyVecEnv nor a SubprocVecEnv (forwards to one)."""
+
+    def __init__(self, venv):
+        self.inner = venv
+        super().__init__(venv.num_envs, venv.observation_space, venv.action_space)
+
+    def reset(self):
+        return self.inner.reset()
+
+    def step_async(self, actions):
+        self.inner.step_async(actions)
+
+    def step_wait(self):
+        return self.inner.step_wait()
+
+    def close(self):
+        self.inner.close()
+
+    def get_attr(self, attr_name, indices=None):
+        return self.inner.get_attr(attr_name, indices)
+
+    def set_attr(self, attr_name, value, indices=None):
+        self.inner.set_attr(attr_name, value, indices)
+
+    def env_method(self, method_name, *args, indices=None, **kwargs):
+        return self.inner.env_method(method_name, *args, indices=indices, **kwargs)
+
+    def env_is_wrapped(self, wrapper_class, indices=None):
+        return self.inner.env_is_wrapped(wrapper_class, indices)
+
+
+def test_other_vec_env_classes_step_only_active_slots(tmp_path):
+    env = _OtherVecEnv(make_vec_env("CartPole-v1", n_envs=3, monitor_dir=str(tmp_path)))
+    model = CSAES("LinearPolicy", env, population_size=4, seed=1)
+    model.learn(600)
+    reference = CSAES("LinearPolicy", make_vec_env("CartPole-v1", n_envs=3), population_size=4, seed=1)
+    reference.learn(600)
+    assert _monitor_rows(tmp_path) == _real_episodes(model)
+    np.testing.assert_array_equal(model.strategy.mean, reference.strategy.mean)
 
 
 def test_vec_monitor_records_the_real_episodes(tmp_path):

@@ -6,10 +6,12 @@ Actions of all slots come from one batched product (:meth:`sb3_es.policies.Linea
 
 What a task sees depends only on the task, never on the slot or the process that ran it:
 
-* its episode starts with ``reset(seed=task_seed)`` of the slot's environment;
+* its episode starts with ``reset(seed=task_seed)`` of the slot's environment (and a fresh frame
+  stack, with a VecFrameStack); only the slots that run a task are stepped
+  (:mod:`sb3_es.common.vec_slots`);
 * observations are normalized with the VecNormalize statistics *frozen* at the start of the
-  generation; the raw observations of each task are summarized as moments (count, mean, var),
-  which the caller merges into the statistics in task order after the generation.
+  generation; the observations VecNormalize sees of each task are summarized as moments (count,
+  mean, var), which the caller merges into the statistics in task order after the generation.
 
 So the same candidates and seeds give the same returns in-process, on worker processes or on
 Ray actors, whatever the number of slots. No ES math lives here.
@@ -148,7 +150,8 @@ def evaluate_candidates(
         return row
 
     initial = [start(slot) for slot in range(n_envs)]
-    obs = raw_obs if chain.identity else np.stack(initial)
+    identity = chain.identity
+    obs = raw_obs if identity else np.stack(initial)
     n_running = int(np.count_nonzero(slot_task >= 0))
     stop_requested = False
     while n_running > 0 and not stop_requested:
@@ -156,7 +159,7 @@ def evaluate_candidates(
         n_active = n_running
         actions = policy.batch_actions(layers, obs)
         rewards, dones, infos = slots.step(actions, raw_obs, active)
-        obs = raw_obs if chain.identity else chain.observe(raw_obs)
+        obs = raw_obs if identity else chain.observe(raw_obs)
         ep_return += rewards
         ep_length += 1
         if track:
