@@ -185,6 +185,27 @@ def test_subproc_vec_env_has_no_phantom_episodes(tmp_path):
     assert mp.active_children() == []
 
 
+def test_workers_episodes_reach_the_training_envs_monitor_files(tmp_path):
+    """With workers, the training env's Monitor files get the same episodes, in the same slots, as in-process."""
+    per_slot = []
+    for n_workers in (1, 2):
+        folder = tmp_path / f"w{n_workers}"
+        model = CSAES("LinearPolicy", make_vec_env("CartPole-v1", n_envs=2, monitor_dir=str(folder)), population_size=4,
+                      seed=5, n_workers=n_workers)  # fmt: skip
+        model.learn(1000)
+        assert _monitor_rows(folder) == _real_episodes(model)
+        per_slot.append([_file_rows(p) for p in sorted(glob.glob(str(folder / "*.monitor.csv")))])
+        total_steps = sum(monitor.get_total_steps() for monitor in model.env.envs)
+        assert total_steps == sum(length for _, length in _real_episodes(model))
+    assert per_slot[0] == per_slot[1]
+
+
+def _file_rows(path):
+    with open(path) as f:
+        next(f)
+        return [(float(r["r"]), int(r["l"])) for r in csv.DictReader(f)]
+
+
 class _OtherVecEnv(VecEnv):
     """A VecEnv that is neither a DummyVecEnv nor a SubprocVecEnv (forwards to one)."""
 

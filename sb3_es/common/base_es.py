@@ -32,7 +32,7 @@ from stable_baselines3.common.utils import safe_mean
 
 from sb3_es.common.callback_steps import CallbackSteps
 from sb3_es.common.evaluation import RolloutResult, check_vec_env, evaluate_candidates, merge_obs_moments
-from sb3_es.common.vec_slots import ObsChain
+from sb3_es.common.vec_slots import ObsChain, slot_monitors
 from sb3_es.common.workers import WORKER_BACKENDS, WorkerSpec, make_env_factory, make_worker_pool
 from sb3_es.policies import LinearPolicy, MlpPolicy, check_spaces
 from sb3_es.strategies import EvolutionStrategy, resolve_population_size
@@ -262,8 +262,11 @@ class BaseES(BaseAlgorithm):
     def _replay_steps(self, result: RolloutResult, steps: CallbackSteps) -> None:
         """After a generation on workers: its ``on_step`` calls, as the in-process run makes them."""
         assert self.env is not None
-        # the workers' envs have no Monitor: give the callbacks the info["episode"] the training env's would
-        steps.replay(result, add_episode=bool(ObsChain(self.env).base.env_is_wrapped(Monitor)[0]))
+        # the workers' envs have no Monitor: the training env's record the episodes (DummyVecEnv), or the
+        # callbacks at least get the info["episode"] they would have added
+        base = ObsChain(self.env).base
+        monitors = slot_monitors(base)
+        steps.replay(result, monitors, add_episode=monitors is None and bool(base.env_is_wrapped(Monitor)[0]))
 
     def _update_obs_statistics(self, result: RolloutResult) -> None:
         """Merge the generation's observation moments into the training VecNormalize (if it is training)."""

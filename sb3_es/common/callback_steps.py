@@ -29,7 +29,7 @@ import numpy as np
 from stable_baselines3.common.callbacks import BaseCallback
 
 from sb3_es.common.evaluation import RolloutResult
-from sb3_es.common.vec_slots import record_vec_monitor_episode
+from sb3_es.common.vec_slots import record_monitor_episode, record_vec_monitor_episode
 
 
 class CallbackSteps:
@@ -123,11 +123,13 @@ class CallbackSteps:
         return False
 
     # ------------------------------------------------------------------ workers
-    def replay(self, result: RolloutResult, add_episode: bool) -> None:
+    def replay(self, result: RolloutResult, monitors: list | None, add_episode: bool) -> None:
         """The ``on_step`` calls of a generation evaluated elsewhere, as :meth:`vec_step` would have made them.
 
         :param result: merged worker results (with ``first_obs`` and ``final_infos``)
-        :param add_episode: add ``info["episode"]`` (the env has a Monitor, which workers leave out)
+        :param monitors: the Monitor of every slot of the training env (None: unknown), which records the
+            episode ending in its slot (file, ``info["episode"]``), as it would have in-process
+        :param add_episode: else add ``info["episode"]`` (the env has Monitors this process cannot reach)
         """
         assert result.first_obs is not None and result.final_infos is not None
         lengths = result.lengths.reshape(-1)
@@ -147,7 +149,9 @@ class CallbackSteps:
             for task in order[position : position + ends_per_call[call]]:
                 s = slot[task]
                 info = dict(result.final_infos[task])
-                if add_episode and "episode" not in info:
+                if monitors is not None and monitors[s] is not None:
+                    record_monitor_episode(monitors[s], info, float(returns[task]), int(lengths[task]))
+                elif add_episode and "episode" not in info:
                     info["episode"] = {"r": round(float(returns[task]), 6), "l": int(lengths[task]), "t": now}
                 for monitor in self.monitors:
                     record_vec_monitor_episode(monitor, info, float(returns[task]), int(lengths[task]))

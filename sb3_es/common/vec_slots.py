@@ -18,7 +18,9 @@ from __future__ import annotations
 import time
 from typing import Any
 
+import gymnasium as gym
 import numpy as np
+from stable_baselines3.common.monitor import Monitor
 from stable_baselines3.common.vec_env import (
     DummyVecEnv,
     SubprocVecEnv,
@@ -226,3 +228,31 @@ def record_vec_monitor_episode(monitor: VecMonitor, info: dict, episode_return: 
     monitor.episode_count += 1
     if monitor.results_writer:
         monitor.results_writer.write_row(episode)
+
+
+def slot_monitors(base: VecEnv) -> list[Monitor | None] | None:
+    """The Monitor of every slot of a DummyVecEnv (None for a slot without one); None for another VecEnv."""
+    if not isinstance(base, DummyVecEnv):
+        return None
+    monitors: list[Monitor | None] = []
+    for env in base.envs:
+        while not isinstance(env, Monitor) and isinstance(env, gym.Wrapper):
+            env = env.env
+        monitors.append(env if isinstance(env, Monitor) else None)
+    return monitors
+
+
+def record_monitor_episode(monitor: Monitor, info: dict, episode_return: float, length: int) -> None:
+    """Do what a Monitor does at an episode end, for an episode its env did not run (it ran on a worker)."""
+    elapsed = time.time() - monitor.t_start
+    episode = {"r": round(episode_return, 6), "l": length, "t": round(elapsed, 6)}
+    for key in monitor.info_keywords:
+        episode[key] = info[key]
+    monitor.episode_returns.append(episode_return)
+    monitor.episode_lengths.append(length)
+    monitor.episode_times.append(elapsed)
+    monitor.total_steps += length
+    episode.update(monitor.current_reset_info)
+    if monitor.results_writer:
+        monitor.results_writer.write_row(episode)
+    info["episode"] = episode
