@@ -147,3 +147,17 @@ def test_without_normalization_the_best_candidate_has_no_statistics():
     model.learn(500)
     assert model.best_candidate is not None and model.best_candidate_obs_rms is None
     assert model.best_candidate_policy()[1] is None
+
+
+def test_eval_env_gets_the_training_envs_wrappers():
+    """VecFrameStack(VecNormalize(...)) (rl-zoo3's order): the eval env stacks too, with the training statistics."""
+    from stable_baselines3.common.vec_env import VecFrameStack
+
+    env = VecFrameStack(VecNormalize(make_vec_env("Pendulum-v1", n_envs=2), norm_reward=False), n_stack=2)
+    model = CSAES("LinearPolicy", env, population_size=4, seed=0)
+    callback = ScheduledEvalCallback([400], n_eval_episodes=2, n_eval_envs=1)
+    model.learn(800, callback=callback)
+    assert len(callback.results) == 1 and len(callback.candidate_results) == 1
+    callback.evaluate()
+    assert isinstance(callback.eval_env, VecFrameStack) and isinstance(callback.eval_env.venv, VecNormalize)
+    np.testing.assert_array_equal(callback.eval_env.venv.obs_rms.mean, env.venv.obs_rms.mean)

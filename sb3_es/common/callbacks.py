@@ -10,6 +10,7 @@ episode seeds. Results are written after every evaluation, so a killed run keeps
 
 from __future__ import annotations
 
+import copy
 import math
 import os
 from collections.abc import Callable, Sequence
@@ -20,8 +21,9 @@ import numpy as np
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.evaluation import evaluate_policy
 from stable_baselines3.common.monitor import Monitor
-from stable_baselines3.common.vec_env import DummyVecEnv, VecEnv, VecNormalize, sync_envs_normalization
+from stable_baselines3.common.vec_env import DummyVecEnv, VecEnv, unwrap_vec_normalize
 
+from sb3_es.common.vec_slots import ObsChain, build_worker_vec_env
 from sb3_es.common.workers import make_env_factory
 
 #: file written into ``log_path``
@@ -102,6 +104,7 @@ class ScheduledEvalCallback(BaseCallback):
         self.seed = seed
         self._next = 0
         self.eval_env: VecEnv | None = None
+        self._eval_norm: Any = None  # the eval env's VecNormalize
         self.timesteps: list[int] = []
         self.results: list[list[float]] = []
         self.ep_lengths: list[list[int]] = []
@@ -127,14 +130,10 @@ class ScheduledEvalCallback(BaseCallback):
 
     def _build_eval_env(self) -> None:
         factory = make_env_factory(self.training_env, self.env_factory)
-        eval_env: VecEnv = DummyVecEnv([lambda: Monitor(factory())] * self.n_eval_envs)
-        train_norm = self.model.get_vec_normalize_env()
-        if train_norm is not None:
-            eval_env = VecNormalize(
-                eval_env, training=False, norm_obs=train_norm.norm_obs, norm_reward=False,
-                clip_obs=train_norm.clip_obs, gamma=train_norm.gamma, epsilon=train_norm.epsilon,
-            )  # fmt: skip
-        self.eval_env = eval_env
+        # the training env's observation wrappers, in its order (VecNormalize frozen, VecFrameStack, VecTransposeImage)
+        wrappers = ObsChain(self.training_env).worker_wrappers()
+        self.eval_env = build_worker_vec_env(DummyVecEnv([lambda: Monitor(factory())] * self.n_eval_envs), wrappers)
+        self._eval_norm = unwrap_vec_normalize(self.eval_env)
 
     def _on_step(self) -> bool:
         passed = self._next
@@ -156,14 +155,15 @@ class ScheduledEvalCallback(BaseCallback):
     def _test_best_candidate(self, seed: int) -> tuple[list[float], list[int]]:
         """Test ``model.best_candidate`` under the observation statistics its fitness was measured with."""
         policy, obs_rms = self.model.best_candidate_policy()  # type: ignore[attr-defined]
-        if obs_rms is None or not isinstance(self.eval_env, VecNormalize):
+        eval_norm = self._eval_norm
+        if obs_rms is None or eval_norm is None:
             return self._test(policy, seed)
-        current = self.eval_env.obs_rms
-        self.eval_env.obs_rms = obs_rms
+        current = eval_norm.obs_rms
+        eval_norm.obs_rms = obs_rms
         try:
             return self._test(policy, seed)
         finally:
-            self.eval_env.obs_rms = current
+            eval_norm.obs_rms = current
 
     def evaluate(self) -> None:
         """Test the model now (and its best candidate), record, log and write the results."""
@@ -172,8 +172,9 @@ class ScheduledEvalCallback(BaseCallback):
         if self.eval_env is None:  # closed at the end of training: evaluating after learn() is allowed
             self._build_eval_env()
         assert self.eval_env is not None
-        if isinstance(self.eval_env, VecNormalize):
-            sync_envs_normalization(self.training_env, self.eval_env)
+        train_norm = self.model.get_vec_normalize_env()
+        if self._eval_norm is not None and train_norm is not None:
+            self._eval_norm.obs_rms = copy.deepcopy(train_norm.obs_rms)
         seed = self.seed + 1000 * len(self.timesteps)
         returns, lengths = self._test(self.model, seed)
         self.timesteps.append(self.num_timesteps)
