@@ -54,8 +54,9 @@ class ScheduledEvalCallback(BaseCallback):
     entry of ``eval_timesteps``.
 
     The evaluation env is rebuilt from the training env (``env_factory`` or its gymnasium spec with its
-    recorded wrappers) and, when training uses ``VecNormalize``, normalized with the training statistics
-    (frozen, synced before each evaluation) like SB3's ``EvalCallback``. When training continues (the model
+    recorded wrappers), with the training env's ``VecFrameStack``/``VecTransposeImage`` and, when training uses
+    ``VecNormalize``, normalized with the training statistics (frozen, synced before each evaluation) like
+    SB3's ``EvalCallback``. When training continues (the model
     starts with ``num_timesteps > 0``), points already passed are skipped and an existing results file in
     ``log_path`` is appended to.
 
