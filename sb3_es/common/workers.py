@@ -4,8 +4,9 @@ Each worker owns a DummyVecEnv (built from an env factory, with the training env
 wrappers) and the policy; per generation it gets a chunk of candidate weights, their episode seeds
 and a snapshot of the observation statistics, runs :func:`~sb3_es.common.evaluation.evaluate_candidates`
 on it and sends back returns, lengths, observation moments and each episode's first observation and
-last info dict (for the callbacks' replay, :mod:`sb3_es.common.callback_steps`). Because every task is seeded and normalized independently of where it runs,
-the merged result equals the in-process one. No ES math lives here.
+last info dict (for the callbacks' replay, :mod:`sb3_es.common.callback_steps`). Because every
+task is seeded and normalized independently of where it runs, the merged result equals the
+in-process one. No ES math lives here.
 """
 
 from __future__ import annotations
