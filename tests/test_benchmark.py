@@ -112,3 +112,35 @@ def test_curves_interpolate_seeds_evaluated_at_different_timesteps(tmp_path):
             for algo in ("csa_es", "cma_es") for seed in range(3) for t in range(1000, 11000, 1000)]  # fmt: skip
     written = plot_curves(rows, tmp_path)
     assert written == {tmp_path / "curves_Hopper-v4.png": 2}
+
+
+def test_records_are_committed_alone(tmp_path):
+    """--commit commits the records folder only (other changes stay uncommitted); it is not caught by .gitignore."""
+    from sb3_es.benchmark import records
+
+    def git(*args):
+        return subprocess.run(["git", "-C", str(tmp_path), *args], capture_output=True, text=True, check=True).stdout
+
+    git("init", "-q")
+    git("config", "user.email", "t@example.com")
+    git("config", "user.name", "t")
+    (tmp_path / "other.txt").write_text("work in progress")
+    row = dict(algo="csa_es", env="ALE/Pong-v5", seed=0, budget=10, seconds=1.0, timesteps=10, median=1.0, mean=1.0,
+               candidate_median=None, candidate_normalization="generation")  # fmt: skip
+    path = records.record_path(tmp_path / "docs" / "results" / "runs", "csa_es", "ALE/Pong-v5", 0)
+    records.write_record(path, [row])
+    assert records.commit(path.parent, "results: one run")
+    assert git("log", "--format=%s") == "results: one run\n"
+    assert git("show", "--name-only", "--format=") == "docs/results/runs/csa_es/ALE-Pong-v5/seed_0.csv\n"
+    assert "?? other.txt" in git("status", "--porcelain")
+    assert records.read_record(path)[0]["candidate_median"] is None
+
+
+def test_repository_does_not_ignore_the_records():
+    from pathlib import Path
+
+    repo = Path(__file__).resolve().parent.parent
+    probe = subprocess.run(["git", "-C", str(repo), "check-ignore", "-q", "docs/results/runs/csa_es/Hopper-v4/seed_0.csv"])
+    if probe.returncode == 128:
+        pytest.skip("not a git checkout")
+    assert probe.returncode == 1  # 1: not ignored
