@@ -11,6 +11,14 @@ from sb3_es.strategies.base import (
 )
 from sb3_es.strategies.cma import CMAStrategy
 from sb3_es.strategies.csa import CSAStrategy
+from sb3_es.strategies.restart import (
+    RESTART_FROM,
+    RESTART_OPTIONS,
+    RESTART_REGIMES,
+    RestartStrategy,
+    check_restart_options,
+    default_history_length,
+)
 from sb3_es.strategies.sep_cma import SepCMAStrategy
 
 STRATEGIES: dict[str, type[EvolutionStrategy]] = {
@@ -22,12 +30,18 @@ STRATEGIES: dict[str, type[EvolutionStrategy]] = {
 __all__ = [
     "MAX_CONDITION",
     "POPULATION_SIZE_CHOICES",
+    "RESTART_FROM",
+    "RESTART_OPTIONS",
+    "RESTART_REGIMES",
     "STRATEGIES",
     "CMAStrategy",
     "CSAStrategy",
     "CovarianceAdaptation",
     "EvolutionStrategy",
+    "RestartStrategy",
     "SepCMAStrategy",
+    "check_restart_options",
+    "default_history_length",
     "default_population_size",
     "paper_population_size",
     "resolve_population_size",

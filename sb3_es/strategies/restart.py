@@ -1,0 +1,424 @@
+"""Restarts around any :class:`~sb3_es.strategies.base.EvolutionStrategy`: IPOP and BIPOP.
+
+:class:`RestartStrategy` owns one inner strategy (a "run") and replaces it by a fresh one when the
+run stagnates; to its caller it is one strategy with the same ``ask``/``tell``/``get_state``/
+``set_state``. Regimes:
+
+* ``"ipop"``: A. Auger & N. Hansen, "A Restart CMA Evolution Strategy With Increasing Population
+  Size" (CEC 2005): every restart multiplies the population size by ``population_factor`` (2).
+* ``"bipop"``: N. Hansen, "Benchmarking a BI-Population CMA-ES on the BBOB-2009 Function Testbed"
+  (GECCO 2009 workshop): after the first run, each restart chooses the regime that has used fewer
+  evaluations so far (the first run counts for neither, ties go to the large regime). The large
+  regime is IPOP (lambda_l = lambda_def * 2^k, sigma0). A small run takes
+  lambda_s = floor(lambda_def * (lambda_l / (2 lambda_def))^(U1^2)) with lambda_l the latest large
+  population size, sigma = sigma0 * 10^(-2 U2) (U1, U2 uniform on [0, 1]) and at most half the
+  evaluations of the latest large run.
+
+A run ends (and the next starts) on the first of these criteria, all checked after each ``tell``:
+
+* ``"degeneracy"``: the inner strategy's degeneracy guard fired (condition of C > 1e14, non-finite
+  sigma or C): the ConditionCov criterion of Hansen (2009) and pycma's ``tolconditioncov = 1e14``;
+* ``"sigma_collapse"``: sigma < ``min_sigma_ratio`` (1e-12) times the run's initial sigma: the TolX
+  criterion of Hansen (2009), on sigma alone;
+* ``"flat_fitness"``: the whole population's fitness lies within ``flat_fitness_tolerance`` (1e-11,
+  pycma's ``tolfun``) for ``flat_fitness_generations`` consecutive generations;
+* ``"stagnation"``: the run's best-so-far fitness has not improved for ``stagnation_generations``;
+* ``"budget"``: a BIPOP small run used its evaluations.
+
+Both generation windows default to 10 + ceil(30 n / lambda) for the run's lambda: the history length
+of the TolHistFun and EqualFunValues criteria of Hansen (2009) and of pycma's ``tolfun``. Hansen's
+own Stagnation criterion (median of the best and median fitness over at least 120 + 30 n / lambda
+generations) is not used: it is longer than whole training runs at RL budgets, and a best-so-far
+that is a maximum over noisy evaluations only ever stops improving later, not earlier, than the true
+progress stops (noise makes this criterion conservative, never trigger-happy).
+
+A new run starts at ``mean0`` (``restart_from="mean0"``: the first run's mean, the paper's m0 = 0
+for policies) or at the best solution told so far (``restart_from="best"``), with a fresh sigma0.
+"""
+
+from __future__ import annotations
+
+import copy
+import math
+import numbers
+from collections.abc import Mapping
+from typing import Any
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from sb3_es.strategies.base import EvolutionStrategy, resolve_population_size
+
+RESTART_REGIMES = ("ipop", "bipop")
+RESTART_FROM = ("mean0", "best")
+#: Auger & Hansen (2005): the population size doubles at each restart
+DEFAULT_POPULATION_FACTOR = 2.0
+#: Hansen (2009) and pycma's recommended ``restarts=9``: at most 9 large-population restarts
+DEFAULT_MAX_RESTARTS = 9
+#: pycma's ``tolfun``: fitness values closer than this count as equal
+DEFAULT_FLAT_FITNESS_TOLERANCE = 1e-11
+#: Hansen (2009), TolX: a run has converged when sigma < 1e-12 sigma0
+DEFAULT_MIN_SIGMA_RATIO = 1e-12
+#: reasons a run ends (``runs[i]["stop"]``)
+STOP_REASONS = ("degeneracy", "sigma_collapse", "flat_fitness", "stagnation", "budget")
+
+#: the options of :class:`RestartStrategy` (besides the regime) and their defaults
+RESTART_OPTIONS: dict[str, Any] = {
+    "restart_from": "mean0",
+    "max_restarts": DEFAULT_MAX_RESTARTS,
+    "population_factor": DEFAULT_POPULATION_FACTOR,
+    "stagnation_generations": None,
+    "flat_fitness_generations": None,
+    "flat_fitness_tolerance": DEFAULT_FLAT_FITNESS_TOLERANCE,
+    "min_sigma_ratio": DEFAULT_MIN_SIGMA_RATIO,
+    "restart_on_degeneracy": True,
+}
+
+_INNER = "inner."
+
+
+def default_history_length(n: int, population_size: int) -> int:
+    """10 + ceil(30 n / lambda) generations: Hansen (2009)'s TolHistFun/EqualFunValues window (pycma's tolfun)."""
+    return 10 + math.ceil(30 * n / population_size)
+
+
+def _is_int(value: Any) -> bool:
+    return isinstance(value, numbers.Integral) and not isinstance(value, bool)
+
+
+def _is_real(value: Any) -> bool:
+    return isinstance(value, numbers.Real) and not isinstance(value, bool)
+
+
+def check_restart_options(regime: str, options: Mapping[str, Any] | None = None) -> dict[str, Any]:
+    """Validate a regime and its options; return all options with defaults filled in.
+
+    :param regime: ``"ipop"`` or ``"bipop"``
+    :param options: any of the keys of :data:`RESTART_OPTIONS`
+    :return: a new dict with every key of :data:`RESTART_OPTIONS`
+    """
+    if not isinstance(regime, str) or regime not in RESTART_REGIMES:
+        raise ValueError(f"restarts must be None or one of {RESTART_REGIMES}, got {regime!r}")
+    options = dict(options or {})
+    unknown = sorted(set(options) - set(RESTART_OPTIONS))
+    if unknown:
+        raise TypeError(f"unknown restart option(s) {unknown}; allowed: {sorted(RESTART_OPTIONS)}")
+    merged = {**RESTART_OPTIONS, **options}
+    if merged["restart_from"] not in RESTART_FROM:
+        raise ValueError(f"restart_from must be one of {RESTART_FROM}, got {merged['restart_from']!r}")
+    max_restarts = merged["max_restarts"]
+    if not _is_int(max_restarts) or max_restarts < 0:
+        raise ValueError(f"max_restarts must be an int >= 0, got {max_restarts!r}")
+    factor = merged["population_factor"]
+    if not _is_real(factor) or not (math.isfinite(factor) and factor >= 1):
+        raise ValueError(f"population_factor must be a finite float >= 1, got {factor!r}")
+    for key in ("stagnation_generations", "flat_fitness_generations"):
+        value = merged[key]
+        if value is not None and (not _is_int(value) or value < 1):
+            raise ValueError(f"{key} must be None (10 + ceil(30 n / lambda)) or an int >= 1, got {value!r}")
+    for key in ("flat_fitness_tolerance", "min_sigma_ratio"):
+        value = merged[key]
+        if not _is_real(value) or not (math.isfinite(value) and value >= 0):
+            raise ValueError(f"{key} must be a finite float >= 0, got {value!r}")
+    if not isinstance(merged["restart_on_degeneracy"], bool):
+        raise TypeError(f"restart_on_degeneracy must be a bool, got {merged['restart_on_degeneracy']!r}")
+    merged["max_restarts"] = int(max_restarts)
+    merged["population_factor"] = float(factor)
+    merged["flat_fitness_tolerance"] = float(merged["flat_fitness_tolerance"])
+    merged["min_sigma_ratio"] = float(merged["min_sigma_ratio"])
+    return merged
+
+
+class RestartStrategy:
+    """An :class:`EvolutionStrategy` that restarts itself, IPOP or BIPOP (see the module docstring).
+
+    The first run is exactly ``strategy_class(n, sigma0, population_size, mean0, seed)``: until the
+    first restart the candidates equal those of the plain strategy with the same seed. The seeds of
+    later runs and the BIPOP draws come from the wrapper's own generator, kept in its state.
+
+    :param strategy_class: the inner strategy, e.g. :class:`~sb3_es.strategies.CMAStrategy`
+    :param n: dimension of the search space, >= 1
+    :param sigma0: initial step size of every (large-population) run
+    :param population_size: lambda of the first run (int, ``"default"``, ``"paper"`` or None)
+    :param mean0: initial mean of the first run (zeros by default)
+    :param seed: seed of the first run and of the wrapper's generator
+    :param regime: ``"ipop"`` or ``"bipop"``
+    :param restart_from: ``"mean0"`` (every run starts at ``mean0``) or ``"best"`` (at the best solution so far)
+    :param max_restarts: at most this many large-population restarts (BIPOP small runs do not count)
+    :param population_factor: factor of lambda per large restart (IPOP: 2)
+    :param stagnation_generations: generations without improvement of the run's best fitness that end
+        a run; None: 10 + ceil(30 n / lambda)
+    :param flat_fitness_generations: consecutive generations of flat fitness that end a run; None: as above
+    :param flat_fitness_tolerance: a generation is flat when max(f) - min(f) <= this
+    :param min_sigma_ratio: a run ends when sigma < this times its initial sigma
+    :param restart_on_degeneracy: a run ends when the inner strategy's degeneracy guard fires
+    """
+
+    strategy_class: type[EvolutionStrategy]
+    n: int
+    sigma0: float
+    regime: str
+    base_population_size: int
+    restarts: int
+    runs: list[dict[str, Any]]
+    _inner: EvolutionStrategy
+    _rng: np.random.Generator
+    _run_best_f: float
+    _stagnant_generations: int
+    _flat_generations: int
+
+    def __init__(
+        self,
+        strategy_class: type[EvolutionStrategy],
+        n: int,
+        sigma0: float,
+        population_size: int | str | None = None,
+        mean0: ArrayLike | None = None,
+        seed: int | None = None,
+        *,
+        regime: str = "ipop",
+        restart_from: str = "mean0",
+        max_restarts: int = DEFAULT_MAX_RESTARTS,
+        population_factor: float = DEFAULT_POPULATION_FACTOR,
+        stagnation_generations: int | None = None,
+        flat_fitness_generations: int | None = None,
+        flat_fitness_tolerance: float = DEFAULT_FLAT_FITNESS_TOLERANCE,
+        min_sigma_ratio: float = DEFAULT_MIN_SIGMA_RATIO,
+        restart_on_degeneracy: bool = True,
+    ) -> None:
+        if not (isinstance(strategy_class, type) and issubclass(strategy_class, EvolutionStrategy)):
+            raise TypeError(f"strategy_class must be an EvolutionStrategy subclass, got {strategy_class!r}")
+        options = check_restart_options(
+            regime,
+            {
+                "restart_from": restart_from,
+                "max_restarts": max_restarts,
+                "population_factor": population_factor,
+                "stagnation_generations": stagnation_generations,
+                "flat_fitness_generations": flat_fitness_generations,
+                "flat_fitness_tolerance": flat_fitness_tolerance,
+                "min_sigma_ratio": min_sigma_ratio,
+                "restart_on_degeneracy": restart_on_degeneracy,
+            },
+        )
+        self.strategy_class = strategy_class
+        self._inner = strategy_class(n, sigma0, population_size=population_size, mean0=mean0, seed=seed)
+        self.n = self._inner.n
+        self.sigma0 = self._inner.sigma0
+        self.regime = regime
+        self.options = options
+        self.base_population_size = resolve_population_size(population_size, self.n)
+        self._mean0 = self._inner.mean
+        # the wrapper's generator is independent of the first run's (which is seeded with ``seed`` itself)
+        self._rng = np.random.default_rng(np.random.SeedSequence(seed).spawn(1)[0])
+        self.restarts = 0
+        self._large_restarts = 0
+        self._budget_small = 0
+        self._budget_large = 0
+        self._last_large_evaluations = 0
+        self._generation = 0
+        self._finished_resets = 0
+        self._best_f = math.inf
+        self._best_x: NDArray[np.float64] | None = None
+        self.runs = []
+        self._start_run("first", self._inner, budget=None)
+
+    # ------------------------------------------------------------------ the strategy interface
+    @property
+    def inner(self) -> EvolutionStrategy:
+        """The strategy of the current run."""
+        return self._inner
+
+    @property
+    def population_size(self) -> int:
+        """lambda of the current run."""
+        return self._inner.population_size
+
+    @property
+    def mean(self) -> NDArray[np.float64]:
+        """Mean of the current run (a copy)."""
+        return self._inner.mean
+
+    @property
+    def sigma(self) -> float:
+        """Step size of the current run."""
+        return self._inner.sigma
+
+    @property
+    def generation(self) -> int:
+        """``tell`` calls over all runs."""
+        return self._generation
+
+    @property
+    def n_resets(self) -> int:
+        """Degeneracy-guard resets over all runs."""
+        return self._finished_resets + self._inner.n_resets
+
+    @property
+    def best_fitness(self) -> float:
+        """Lowest fitness told so far (inf before the first ``tell``)."""
+        return self._best_f
+
+    @property
+    def best_solution(self) -> NDArray[np.float64] | None:
+        """The solution of :attr:`best_fitness` (a copy), None before the first ``tell``."""
+        return None if self._best_x is None else self._best_x.copy()
+
+    def ask(self) -> NDArray[np.float64]:
+        """Candidates of the current run, shape (population_size, n)."""
+        return self._inner.ask()
+
+    def tell(self, solutions: ArrayLike, fitness: ArrayLike) -> None:
+        """Tell the current run; then start the next run if one of the stop criteria holds.
+
+        :param solutions: array of shape (population_size, n), as returned by ``ask``
+        :param fitness: array of shape (population_size,), lower is better
+        """
+        inner = self._inner
+        resets_before = inner.n_resets
+        inner.tell(solutions, fitness)  # checks the shapes
+        x = np.asarray(solutions, dtype=np.float64)
+        f = np.asarray(fitness, dtype=np.float64)
+        f = np.where(np.isfinite(f), f, np.inf)
+        run = self.runs[-1]
+        self._generation += 1
+        run["generations"] += 1
+        run["evaluations"] += len(f)
+        if run["kind"] == "large":
+            self._budget_large += len(f)
+        elif run["kind"] == "small":
+            self._budget_small += len(f)
+        best = int(np.argmin(f))
+        if f[best] < self._best_f:
+            self._best_f = float(f[best])
+            self._best_x = x[best].copy()
+        if f[best] < self._run_best_f:
+            self._run_best_f = float(f[best])
+            self._stagnant_generations = 0
+        else:
+            self._stagnant_generations += 1
+        flat = bool(np.all(f == f[0])) or bool(np.all(np.isfinite(f)) and np.ptp(f) <= self.options["flat_fitness_tolerance"])
+        self._flat_generations = self._flat_generations + 1 if flat else 0
+        reason = self._stop_reason(run, inner.n_resets > resets_before)
+        if reason is not None:
+            self._restart(reason)
+
+    def get_state(self) -> dict[str, Any]:
+        """Flat state dict: the wrapper's values, its RNG and the current run's state under ``"inner."`` keys."""
+        state = {k: copy.deepcopy(v) for k, v in self.__dict__.items() if k not in ("_inner", "_rng", "strategy_class")}
+        state["rng_state"] = copy.deepcopy(self._rng.bit_generator.state)
+        state["strategy"] = type(self).__name__
+        state["inner_strategy"] = self.strategy_class.__name__
+        for key, value in self._inner.get_state().items():
+            state[_INNER + key] = value
+        return state
+
+    def set_state(self, state: dict[str, Any]) -> None:
+        """Restore a state produced by ``get_state`` (same inner strategy class and dimension).
+
+        :param state: the dict returned by ``get_state``
+        """
+        state = dict(state)
+        name = state.pop("strategy", None)
+        if name != type(self).__name__:
+            raise ValueError(f"state is of strategy {name!r}, cannot load it into {type(self).__name__}")
+        inner_name = state.pop("inner_strategy", None)
+        if inner_name != self.strategy_class.__name__:
+            raise ValueError(f"state restarts {inner_name!r}, this RestartStrategy restarts {self.strategy_class.__name__}")
+        if state.get("n") != self.n:
+            raise ValueError(f"state has n={state.get('n')}, this strategy has n={self.n}")
+        inner_state = {k[len(_INNER) :]: state.pop(k) for k in list(state) if k.startswith(_INNER)}
+        rng_state = state.pop("rng_state")
+        inner = self.strategy_class(
+            self.n, float(inner_state["sigma0"]), population_size=int(inner_state["population_size"])
+        )
+        inner.set_state(inner_state)
+        bit_generator = getattr(np.random, rng_state["bit_generator"])()
+        bit_generator.state = rng_state
+        self.__dict__.update(copy.deepcopy(state))
+        self._rng = np.random.Generator(bit_generator)
+        self._inner = inner
+
+    def __getstate__(self) -> dict[str, Any]:
+        state = self.get_state()
+        state["strategy_class"] = self.strategy_class
+        return state
+
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        state = dict(state)
+        self.strategy_class = state.pop("strategy_class")
+        self.n = state["n"]
+        self.set_state(state)
+
+    def __repr__(self) -> str:
+        return (
+            f"RestartStrategy({self.strategy_class.__name__}, regime={self.regime!r}, n={self.n}, "
+            f"restarts={self.restarts}, population_size={self.population_size}, generation={self._generation})"
+        )
+
+    # ------------------------------------------------------------------ restarts
+    def _window(self, key: str) -> int:
+        value = self.options[key]
+        return default_history_length(self.n, self.population_size) if value is None else int(value)
+
+    def _stop_reason(self, run: dict[str, Any], degenerate: bool) -> str | None:
+        if degenerate and self.options["restart_on_degeneracy"]:
+            return "degeneracy"
+        if self._inner.sigma < self.options["min_sigma_ratio"] * run["sigma0"]:
+            return "sigma_collapse"
+        if self._flat_generations >= self._window("flat_fitness_generations"):
+            return "flat_fitness"
+        if self._stagnant_generations >= self._window("stagnation_generations"):
+            return "stagnation"
+        if run["budget"] is not None and run["evaluations"] >= run["budget"]:
+            return "budget"
+        return None
+
+    def _large_population_size(self, k: int) -> int:
+        return max(2, round(self.base_population_size * self.options["population_factor"] ** k))
+
+    def _next_run(self) -> tuple[str, int, float, int | None] | None:
+        """(kind, lambda, sigma0, evaluation budget) of the next run, or None when no restart is left."""
+        if self.regime == "bipop" and self._budget_small < self._budget_large:
+            latest_large = self._large_population_size(self._large_restarts)
+            u1, u2 = self._rng.random(2)
+            lam = math.floor(self.base_population_size * (0.5 * latest_large / self.base_population_size) ** (u1**2))
+            sigma = self.sigma0 * 10.0 ** (-2.0 * u2)
+            return "small", max(2, lam), float(sigma), max(1, self._last_large_evaluations // 2)
+        if self._large_restarts >= self.options["max_restarts"]:
+            return None
+        return "large", self._large_population_size(self._large_restarts + 1), self.sigma0, None
+
+    def _restart(self, reason: str) -> None:
+        finished = self.runs[-1]
+        nxt = self._next_run()
+        if nxt is None:
+            return  # no restart left: the current run goes on
+        kind, lam, sigma, budget = nxt
+        finished["stop"] = reason
+        if finished["kind"] == "large":
+            self._last_large_evaluations = finished["evaluations"]
+        if kind == "large":
+            self._large_restarts += 1
+        self._finished_resets += self._inner.n_resets
+        start = self._mean0 if self.options["restart_from"] == "mean0" or self._best_x is None else self._best_x
+        seed = int(self._rng.integers(2**63 - 1))
+        self.restarts += 1
+        self._start_run(kind, self.strategy_class(self.n, sigma, population_size=lam, mean0=start, seed=seed), budget)
+
+    def _start_run(self, kind: str, inner: EvolutionStrategy, budget: int | None) -> None:
+        self._inner = inner
+        self._run_best_f = math.inf
+        self._stagnant_generations = 0
+        self._flat_generations = 0
+        self.runs.append(
+            {
+                "kind": kind,
+                "population_size": int(inner.population_size),
+                "sigma0": float(inner.sigma0),
+                "budget": budget,
+                "generations": 0,
+                "evaluations": 0,
+                "stop": None,
+            }
+        )
