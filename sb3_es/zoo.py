@@ -17,12 +17,16 @@ from sb3_es.cma_es import CMAES
 from sb3_es.common.base_es import BaseES
 from sb3_es.csa_es import CSAES
 from sb3_es.sep_cma_es import SepCMAES
+from sb3_es.strategies import RESTART_FROM, RESTART_REGIMES
 
 #: zoo key -> algorithm; the key is also the module, YAML file and docs page name
 ZOO_ALGOS: dict[str, type[BaseES]] = {"csa_es": CSAES, "sep_cma_es": SepCMAES, "cma_es": CMAES}
 
 #: population sizes offered to optuna (the paper's runs used 4 to 128)
 POPULATION_SIZES = [4, 8, 16, 32, 64, 128]
+
+#: restart regimes offered to optuna ("none": one run, the paper's setting)
+RESTART_CHOICES = ["none", *RESTART_REGIMES]
 
 
 def hyperparams_dir() -> Path:
@@ -39,7 +43,9 @@ def default_config(algo: str) -> str:
 
 
 def sample_es_params(trial: Any, n_actions: int, n_envs: int, additional_args: dict) -> dict[str, Any]:
-    """Optuna sampler for the three ES: initial step size and population size.
+    """Optuna sampler for the three ES: initial step size, population size and restarts.
+
+    ``restarts`` is one of :data:`RESTART_CHOICES`; with a regime, ``restart_from`` is sampled too.
 
     :param trial: optuna trial
     :param n_actions: number of actions (unused)
@@ -47,14 +53,29 @@ def sample_es_params(trial: Any, n_actions: int, n_envs: int, additional_args: d
     :param additional_args: rl-zoo3's extra arguments (unused)
     :return: hyperparameters for the algorithm's constructor
     """
-    sigma0 = trial.suggest_float("sigma0", 1e-3, 1.0, log=True)
-    population_size = trial.suggest_categorical("population_size", POPULATION_SIZES)
-    return {"sigma0": sigma0, "population_size": population_size}
+    params = {
+        "sigma0": trial.suggest_float("sigma0", 1e-3, 1.0, log=True),
+        "population_size": trial.suggest_categorical("population_size", POPULATION_SIZES),
+        "restarts": trial.suggest_categorical("restarts", RESTART_CHOICES),
+    }
+    if params["restarts"] != "none":
+        params["restart_from"] = trial.suggest_categorical("restart_from", list(RESTART_FROM))
+    return convert_es_params(params)
 
 
 def convert_es_params(params: dict[str, Any]) -> dict[str, Any]:
-    """rl-zoo3 converter from a trial's params to hyperparameters (the same names here)."""
-    return dict(params)
+    """rl-zoo3 converter from a trial's params to hyperparameters.
+
+    ``restarts="none"`` becomes None, ``restart_from`` goes into ``restart_kwargs``; the rest keeps its name.
+    """
+    hyperparams = dict(params)
+    restarts = hyperparams.pop("restarts", "none")
+    restart_from = hyperparams.pop("restart_from", None)
+    if restarts not in (None, "none"):
+        hyperparams["restarts"] = restarts
+        if restart_from is not None:
+            hyperparams["restart_kwargs"] = {"restart_from": restart_from}
+    return hyperparams
 
 
 def _patch_utils(module: Any) -> None:

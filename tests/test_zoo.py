@@ -202,8 +202,19 @@ def test_optimize_samples_sigma0_and_population_size(tmp_path):
     trials = re.findall(r"Trial \d+ finished with value: ([-\d.]+) and parameters: (\{.*?\})", out)
     assert len(trials) == 3, out[-2000:]
     params = [eval(p) for _, p in trials]
-    assert all(set(p) == {"sigma0", "population_size"} for p in params)
+    assert all(set(p) - {"restart_from"} == {"sigma0", "population_size", "restarts"} for p in params)
+    assert all(p["restarts"] in zoo.RESTART_CHOICES and ("restart_from" in p) == (p["restarts"] != "none") for p in params)
     assert len({p["sigma0"] for p in params}) == 3
+
+
+def test_restarts_from_the_command_line(tmp_path):
+    """-params restarts:"'ipop'" restart_kwargs:"dict(...)" reaches the algorithm; the saved model has restarted."""
+    run(["-m", "rl_zoo3.train", "--algo", "csa_es", "--env", "Pendulum-v1", "-n", "6000", "--vec-env", "dummy", "--seed", "1",
+         "-params", "restarts:'ipop'", "restart_kwargs:dict(stagnation_generations=1, restart_from='best')",
+         "population_size:4"], cwd=tmp_path)  # fmt: skip
+    model = zoo.ZOO_ALGOS["csa_es"].load(tmp_path / "logs" / "csa_es" / "Pendulum-v1_1" / "Pendulum-v1.zip")
+    assert model.restarts == "ipop" and model.restart_kwargs == {"stagnation_generations": 1, "restart_from": "best"}
+    assert model.strategy.restarts >= 1 and model.strategy.population_size == 4 * 2**model.strategy.restarts
 
 
 def test_explicit_registration_entry_point(tmp_path):

@@ -35,7 +35,7 @@ from sb3_es.common.evaluation import RolloutResult, check_vec_env, evaluate_cand
 from sb3_es.common.vec_slots import ObsChain, slot_monitors
 from sb3_es.common.workers import WORKER_BACKENDS, WorkerSpec, make_env_factory, make_worker_pool
 from sb3_es.policies import LinearPolicy, MlpPolicy, check_spaces
-from sb3_es.strategies import EvolutionStrategy, resolve_population_size
+from sb3_es.strategies import EvolutionStrategy, RestartStrategy, check_restart_options, resolve_population_size
 
 SelfBaseES = TypeVar("SelfBaseES", bound="BaseES")
 
@@ -67,6 +67,11 @@ class BaseES(BaseAlgorithm):
     :param env_factory: callable returning the gymnasium env each worker builds its slots from; by default
         the training env is rebuilt from its gymnasium spec (with the wrappers the spec recorded)
     :param ray_address: address of an existing Ray cluster (overrides ``$RAY_ADDRESS``)
+    :param restarts: None (one run, the paper's setting), ``"ipop"`` (restart with a doubled population
+        when a run stagnates, Auger & Hansen 2005) or ``"bipop"`` (Hansen 2009), see
+        :class:`~sb3_es.strategies.RestartStrategy`
+    :param restart_kwargs: options of the restarts (``restart_from``, ``max_restarts``,
+        ``stagnation_generations``, ... see :data:`~sb3_es.strategies.RESTART_OPTIONS`); only with ``restarts``
     :param _init_setup_model: whether or not to build the model on creation
     """
 
@@ -74,7 +79,7 @@ class BaseES(BaseAlgorithm):
     #: the numpy strategy class, set by each algorithm
     strategy_class: ClassVar[type[EvolutionStrategy]]
     policy: LinearPolicy
-    strategy: EvolutionStrategy
+    strategy: EvolutionStrategy | RestartStrategy
 
     def __init__(
         self,
@@ -94,6 +99,8 @@ class BaseES(BaseAlgorithm):
         worker_backend: str = "process",
         env_factory: Callable[[], gym.Env] | None = None,
         ray_address: str | None = None,
+        restarts: str | None = None,
+        restart_kwargs: dict[str, Any] | None = None,
         _init_setup_model: bool = True,
     ) -> None:
         # check cheap hyperparameters before any environment is built
@@ -112,6 +119,13 @@ class BaseES(BaseAlgorithm):
             raise ValueError(f"worker_backend must be one of {WORKER_BACKENDS}, got {worker_backend!r}")
         if env_factory is not None and not callable(env_factory):
             raise TypeError(f"env_factory must be a callable returning a gymnasium env, got {env_factory!r}")
+        if restart_kwargs is not None and not isinstance(restart_kwargs, dict):
+            raise TypeError(f"restart_kwargs must be a dict or None, got {restart_kwargs!r}")
+        if restarts is None:
+            if restart_kwargs:
+                raise ValueError(f"restart_kwargs {sorted(restart_kwargs)} need restarts='ipop' or 'bipop', got restarts=None")
+        else:
+            check_restart_options(restarts, restart_kwargs)
         super().__init__(
             policy=policy,
             env=env,
@@ -132,6 +146,8 @@ class BaseES(BaseAlgorithm):
         self.worker_backend = worker_backend
         self.env_factory = env_factory
         self.ray_address = ray_address
+        self.restarts = restarts
+        self.restart_kwargs = dict(restart_kwargs or {})
         self._worker_pool: Any = None
         self.best_candidate: np.ndarray | None = None
         self.best_fitness = -math.inf
@@ -151,13 +167,18 @@ class BaseES(BaseAlgorithm):
         self.policy = self.policy_class(self.observation_space, self.action_space, **self.policy_kwargs)
         self.policy = self.policy.to(self.device)
         strategy_seed, episode_seed = np.random.SeedSequence(self.seed).spawn(2)
-        self.strategy = self.strategy_class(
-            self.policy.n_params,
-            self.sigma0,
+        strategy_args = (self.policy.n_params, self.sigma0)
+        strategy_kwargs = dict(
             population_size=self.population_size,
             mean0=self.policy.get_flat_parameters(),
             seed=int(strategy_seed.generate_state(1)[0]),
         )
+        if self.restarts is None:
+            self.strategy = self.strategy_class(*strategy_args, **strategy_kwargs)  # type: ignore[arg-type]
+        else:  # the first run is the strategy above; RestartStrategy replaces it when it stagnates
+            self.strategy = RestartStrategy(
+                self.strategy_class, *strategy_args, **strategy_kwargs, regime=self.restarts, **self.restart_kwargs
+            )
         self._episode_rng = np.random.default_rng(episode_seed)
 
     def _excluded_save_params(self) -> list[str]:
@@ -307,6 +328,7 @@ class BaseES(BaseAlgorithm):
         self.logger.record("train/generation", self.strategy.generation)
         self.logger.record("train/population_size", self.strategy.population_size)
         self.logger.record("train/n_resets", self.strategy.n_resets)
+        self.logger.record("train/restarts", getattr(self.strategy, "restarts", 0))
         self.logger.record("time/fps", fps)
         self.logger.record("time/time_elapsed", int(time_elapsed), exclude="tensorboard")
         self.logger.record("time/total_timesteps", self.num_timesteps, exclude="tensorboard")

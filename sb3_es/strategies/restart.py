@@ -391,13 +391,13 @@ class RestartStrategy:
 
     def _restart(self, reason: str) -> None:
         finished = self.runs[-1]
+        if finished["kind"] == "large":
+            self._last_large_evaluations = finished["evaluations"]
         nxt = self._next_run()
         if nxt is None:
             return  # no restart left: the current run goes on
         kind, lam, sigma, budget = nxt
         finished["stop"] = reason
-        if finished["kind"] == "large":
-            self._last_large_evaluations = finished["evaluations"]
         if kind == "large":
             self._large_restarts += 1
         self._finished_resets += self._inner.n_resets
