@@ -1,5 +1,6 @@
 """RestartStrategy (IPOP, BIPOP): restarts where they help, none where they do not, exact resume, schedules."""
 
+import itertools
 import math
 import pickle
 import warnings
@@ -139,7 +140,7 @@ def test_bipop_population_schedule_and_budget_split():
     assert runs[0]["kind"] == "first" and runs[1]["kind"] == "large"  # the first run counts for neither budget
     small_budget = large_budget = 0
     latest_large = None
-    for previous, run in zip(runs, runs[1:], strict=False):
+    for previous, run in itertools.pairwise(runs):
         if previous["kind"] == "large":
             large_budget += previous["evaluations"]
             latest_large = previous
