@@ -85,7 +85,8 @@ def main() -> None:
     parser.add_argument("--restart-from", default="mean0", choices=["mean0", "best"])
     parser.add_argument("--no-pycma", action="store_true")
     args = parser.parse_args()
-    print(f"Rastrigin n={args.n}, x0 ~ U[-4, 4]^n, sigma0={SIGMA0}, target {TARGET:g}, budget {args.budget}, seeds {args.seeds}")
+    print(f"Rastrigin n={args.n}, x0 ~ U[-4, 4]^n, sigma0={SIGMA0}, target {TARGET:g}, budget {args.budget}")
+    print(f"seeds 0..{args.seeds - 1}")
     print(f"{'optimizer':<34} {'success':>8} {'median best f':>14} {'mean evals':>11} {'mean restarts':>14} {'s/run':>7}")
     for regime in args.regimes:
         reg = None if regime == "none" else regime
