@@ -16,6 +16,7 @@ from sb3_es.strategies import (
     SepCMAStrategy,
     check_restart_options,
     default_history_length,
+    default_stagnation_generations,
 )
 
 ALL = [CSAStrategy, SepCMAStrategy, CMAStrategy]
@@ -193,9 +194,11 @@ def test_degeneracy_guard_condition_restarts(cls):
 
 
 def test_default_windows():
-    assert default_history_length(10, 10) == 40
+    assert default_history_length(10, 10) == 40 and default_stagnation_generations(10, 10) == 150
     es = RestartStrategy(CSAStrategy, 10, 1.0, seed=0, population_size=10)
-    assert es._window("stagnation_generations") == es._window("flat_fitness_generations") == 40
+    assert es._window("flat_fitness_generations") == 40 and es._window("stagnation_generations") == 150
+    es = RestartStrategy(CSAStrategy, 10, 1.0, seed=0, population_size=10, stagnation_generations=7)
+    assert es._window("stagnation_generations") == 7
 
 
 @pytest.mark.parametrize("restart_from", ["mean0", "best"])

@@ -18,6 +18,7 @@ from sb3_es.strategies.restart import (
     RestartStrategy,
     check_restart_options,
     default_history_length,
+    default_stagnation_generations,
 )
 from sb3_es.strategies.sep_cma import SepCMAStrategy
 
@@ -43,6 +44,7 @@ __all__ = [
     "check_restart_options",
     "default_history_length",
     "default_population_size",
+    "default_stagnation_generations",
     "paper_population_size",
     "resolve_population_size",
 ]

@@ -25,12 +25,14 @@ A run ends (and the next starts) on the first of these criteria, all checked aft
 * ``"stagnation"``: the run's best-so-far fitness has not improved for ``stagnation_generations``;
 * ``"budget"``: a BIPOP small run used its evaluations.
 
-Both generation windows default to 10 + ceil(30 n / lambda) for the run's lambda: the history length
-of the TolHistFun and EqualFunValues criteria of Hansen (2009) and of pycma's ``tolfun``. Hansen's
-own Stagnation criterion (median of the best and median fitness over at least 120 + 30 n / lambda
-generations) is not used: it is longer than whole training runs at RL budgets, and a best-so-far
-that is a maximum over noisy evaluations only ever stops improving later, not earlier, than the true
-progress stops (noise makes this criterion conservative, never trigger-happy).
+The flat-fitness window defaults to 10 + ceil(30 n / lambda) generations for the run's lambda: the
+history length of the TolHistFun and EqualFunValues criteria of Hansen (2009) and of pycma's
+``tolfun``. The stagnation window defaults to 120 + ceil(30 n / lambda), the shortest window of
+Hansen (2009)'s Stagnation criterion (which compares medians over 20% of the run, at least that
+long). A shorter one ends runs that are still converging: a lucky early candidate, sampled while
+sigma is large, is not beaten for many generations (on Rastrigin n = 10 the short window gives
+CSA-ES 0/20 successes, this one 6/20, and sep-CMA-ES needs 38% more evaluations). On noisy RL
+fitness the best-so-far is a maximum over noisy evaluations, which makes that effect stronger.
 
 A new run starts at ``mean0`` (``restart_from="mean0"``: the first run's mean, the paper's m0 = 0
 for policies) or at the best solution told so far (``restart_from="best"``), with a fresh sigma0.
@@ -82,6 +84,11 @@ def default_history_length(n: int, population_size: int) -> int:
     return 10 + math.ceil(30 * n / population_size)
 
 
+def default_stagnation_generations(n: int, population_size: int) -> int:
+    """120 + ceil(30 n / lambda) generations: the shortest window of Hansen (2009)'s Stagnation criterion."""
+    return 120 + math.ceil(30 * n / population_size)
+
+
 def _is_int(value: Any) -> bool:
     return isinstance(value, numbers.Integral) and not isinstance(value, bool)
 
@@ -115,7 +122,7 @@ def check_restart_options(regime: str, options: Mapping[str, Any] | None = None)
     for key in ("stagnation_generations", "flat_fitness_generations"):
         value = merged[key]
         if value is not None and (not _is_int(value) or value < 1):
-            raise ValueError(f"{key} must be None (10 + ceil(30 n / lambda)) or an int >= 1, got {value!r}")
+            raise ValueError(f"{key} must be None (its default window) or an int >= 1, got {value!r}")
     for key in ("flat_fitness_tolerance", "min_sigma_ratio"):
         value = merged[key]
         if not _is_real(value) or not (math.isfinite(value) and value >= 0):
@@ -147,8 +154,9 @@ class RestartStrategy:
     :param max_restarts: at most this many large-population restarts (BIPOP small runs do not count)
     :param population_factor: factor of lambda per large restart (IPOP: 2)
     :param stagnation_generations: generations without improvement of the run's best fitness that end
-        a run; None: 10 + ceil(30 n / lambda)
-    :param flat_fitness_generations: consecutive generations of flat fitness that end a run; None: as above
+        a run; None: 120 + ceil(30 n / lambda)
+    :param flat_fitness_generations: consecutive generations of flat fitness that end a run; None:
+        10 + ceil(30 n / lambda)
     :param flat_fitness_tolerance: a generation is flat when max(f) - min(f) <= this
     :param min_sigma_ratio: a run ends when sigma < this times its initial sigma
     :param restart_on_degeneracy: a run ends when the inner strategy's degeneracy guard fires
@@ -359,7 +367,10 @@ class RestartStrategy:
     # ------------------------------------------------------------------ restarts
     def _window(self, key: str) -> int:
         value = self.options[key]
-        return default_history_length(self.n, self.population_size) if value is None else int(value)
+        if value is not None:
+            return int(value)
+        default = default_stagnation_generations if key == "stagnation_generations" else default_history_length
+        return default(self.n, self.population_size)
 
     def _stop_reason(self, run: dict[str, Any], degenerate: bool) -> str | None:
         if degenerate and self.options["restart_on_degeneracy"]:
