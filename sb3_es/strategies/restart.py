@@ -20,8 +20,9 @@ A run ends (and the next starts) on the first of these criteria, all checked aft
   sigma or C): the ConditionCov criterion of Hansen (2009) and pycma's ``tolconditioncov = 1e14``;
 * ``"sigma_collapse"``: sigma < ``min_sigma_ratio`` (1e-12) times the run's initial sigma: the TolX
   criterion of Hansen (2009), on sigma alone;
-* ``"flat_fitness"``: the whole population's fitness lies within ``flat_fitness_tolerance`` (1e-11,
-  pycma's ``tolfun``) for ``flat_fitness_generations`` consecutive generations;
+* ``"flat_fitness"``: the current population's fitness values, and the best fitness values of the
+  last ``flat_fitness_generations`` generations, each lie within ``flat_fitness_tolerance`` (1e-11):
+  pycma's ``tolfun``, Hansen (2009)'s TolHistFun with EqualFunValues;
 * ``"stagnation"``: the run's best-so-far fitness has not improved for ``stagnation_generations``;
 * ``"budget"``: a BIPOP small run used its evaluations.
 
@@ -155,9 +156,9 @@ class RestartStrategy:
     :param population_factor: factor of lambda per large restart (IPOP: 2)
     :param stagnation_generations: generations without improvement of the run's best fitness that end
         a run; None: 120 + ceil(30 n / lambda)
-    :param flat_fitness_generations: consecutive generations of flat fitness that end a run; None:
-        10 + ceil(30 n / lambda)
-    :param flat_fitness_tolerance: a generation is flat when max(f) - min(f) <= this
+    :param flat_fitness_generations: a run ends when the current fitness values and the best values of
+        this many last generations are flat; None: 10 + ceil(30 n / lambda)
+    :param flat_fitness_tolerance: values are flat when max - min <= this
     :param min_sigma_ratio: a run ends when sigma < this times its initial sigma
     :param restart_on_degeneracy: a run ends when the inner strategy's degeneracy guard fires
     """
@@ -173,7 +174,7 @@ class RestartStrategy:
     _rng: np.random.Generator
     _run_best_f: float
     _stagnant_generations: int
-    _flat_generations: int
+    _best_history: list[float]
 
     def __init__(
         self,
@@ -305,9 +306,9 @@ class RestartStrategy:
             self._stagnant_generations = 0
         else:
             self._stagnant_generations += 1
-        flat = bool(np.all(f == f[0])) or bool(np.all(np.isfinite(f)) and np.ptp(f) <= self.options["flat_fitness_tolerance"])
-        self._flat_generations = self._flat_generations + 1 if flat else 0
-        reason = self._stop_reason(run, inner.n_resets > resets_before)
+        self._best_history.append(float(f[best]))
+        del self._best_history[: -self._window("flat_fitness_generations")]
+        reason = self._stop_reason(run, inner.n_resets > resets_before, self._flat(f))
         if reason is not None:
             self._restart(reason)
 
@@ -372,12 +373,21 @@ class RestartStrategy:
         default = default_stagnation_generations if key == "stagnation_generations" else default_history_length
         return default(self.n, self.population_size)
 
-    def _stop_reason(self, run: dict[str, Any], degenerate: bool) -> str | None:
+    def _within_tolerance(self, values: ArrayLike) -> bool:
+        v = np.asarray(values, dtype=np.float64)
+        tol = self.options["flat_fitness_tolerance"]
+        return bool(np.all(v == v[0])) or bool(np.all(np.isfinite(v)) and np.ptp(v) <= tol)
+
+    def _flat(self, f: NDArray[np.float64]) -> bool:
+        full = len(self._best_history) >= self._window("flat_fitness_generations")
+        return full and self._within_tolerance(f) and self._within_tolerance(self._best_history)
+
+    def _stop_reason(self, run: dict[str, Any], degenerate: bool, flat: bool) -> str | None:
         if degenerate and self.options["restart_on_degeneracy"]:
             return "degeneracy"
         if self._inner.sigma < self.options["min_sigma_ratio"] * run["sigma0"]:
             return "sigma_collapse"
-        if self._flat_generations >= self._window("flat_fitness_generations"):
+        if flat:
             return "flat_fitness"
         if self._stagnant_generations >= self._window("stagnation_generations"):
             return "stagnation"
@@ -421,7 +431,7 @@ class RestartStrategy:
         self._inner = inner
         self._run_best_f = math.inf
         self._stagnant_generations = 0
-        self._flat_generations = 0
+        self._best_history = []
         self.runs.append(
             {
                 "kind": kind,
