@@ -132,7 +132,8 @@ def test_ipop_population_schedule_and_flat_fitness_criterion():
 
 def test_bipop_population_schedule_and_budget_split():
     """Hansen (2009): after the first run the regime with fewer evaluations so far runs; small runs get
-    lambda_def * (lambda_l / (2 lambda_def))^(U^2), sigma0 * 10^(-2U) and half the latest large run's evaluations."""
+    lambda_def * (lambda_l / (2 lambda_def))^(U^2) (lambda_l: the next large lambda), sigma0 * 10^(-2U)
+    and half the latest large run's evaluations."""
     base, sigma0 = 6, 1.0
     es = RestartStrategy(CSAStrategy, 4, sigma0, population_size=base, seed=3, regime="bipop", flat_fitness_generations=4)
     minimize(es, flat, 40_000, target=-1)
@@ -152,7 +153,7 @@ def test_bipop_population_schedule_and_budget_split():
             assert run["population_size"] == 2 * (latest_large["population_size"] if latest_large else base)
             assert run["sigma0"] == sigma0 and run["budget"] is None
         else:
-            assert base <= run["population_size"] <= latest_large["population_size"] // 2
+            assert base <= run["population_size"] <= latest_large["population_size"]
             assert sigma0 / 100 <= run["sigma0"] <= sigma0
             assert run["budget"] == latest_large["evaluations"] // 2
             if run["stop"] is not None:

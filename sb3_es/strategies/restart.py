@@ -9,10 +9,11 @@ run stagnates; to its caller it is one strategy with the same ``ask``/``tell``/`
 * ``"bipop"``: N. Hansen, "Benchmarking a BI-Population CMA-ES on the BBOB-2009 Function Testbed"
   (GECCO 2009 workshop): after the first run, each restart chooses the regime that has used fewer
   evaluations so far (the first run counts for neither, ties go to the large regime). The large
-  regime is IPOP (lambda_l = lambda_def * 2^k, sigma0). A small run takes
-  lambda_s = floor(lambda_def * (lambda_l / (2 lambda_def))^(U1^2)) with lambda_l the latest large
-  population size, sigma = sigma0 * 10^(-2 U2) (U1, U2 uniform on [0, 1]) and at most half the
-  evaluations of the latest large run.
+  regime is IPOP (lambda_def * 2^k, sigma0). A small run takes
+  lambda_s = floor(lambda_def * (lambda_l / (2 lambda_def))^(U1^2)) with lambda_l = 2 x the latest
+  large population size (the next large one, as in DEAP's implementation of Hansen (2009); pycma's
+  ``bipop`` gives the same range lambda_def..latest large), sigma = sigma0 * 10^(-2 U2) (U1, U2
+  uniform on [0, 1]) and at most half the evaluations of the latest large run.
 
 A run ends (and the next starts) on the first of these criteria, all checked after each ``tell``:
 
@@ -401,9 +402,9 @@ class RestartStrategy:
     def _next_run(self) -> tuple[str, int, float, int | None] | None:
         """(kind, lambda, sigma0, evaluation budget) of the next run, or None when no restart is left."""
         if self.regime == "bipop" and self._budget_small < self._budget_large:
-            latest_large = self._large_population_size(self._large_restarts)
+            next_large = self._large_population_size(self._large_restarts + 1)
             u1, u2 = self._rng.random(2)
-            lam = math.floor(self.base_population_size * (0.5 * latest_large / self.base_population_size) ** (u1**2))
+            lam = math.floor(self.base_population_size * (0.5 * next_large / self.base_population_size) ** (u1**2))
             sigma = self.sigma0 * 10.0 ** (-2.0 * u2)
             return "small", max(2, lam), float(sigma), max(1, self._last_large_evaluations // 2)
         if self._large_restarts >= self.options["max_restarts"]:
