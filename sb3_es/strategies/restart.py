@@ -32,8 +32,9 @@ history length of the TolHistFun and EqualFunValues criteria of Hansen (2009) an
 ``tolfun``. The stagnation window defaults to 120 + ceil(30 n / lambda), the shortest window of
 Hansen (2009)'s Stagnation criterion (which compares medians over 20% of the run, at least that
 long). A shorter one ends runs that are still converging: a lucky early candidate, sampled while
-sigma is large, is not beaten for many generations (on Rastrigin n = 10 the short window gives
-CSA-ES 0/20 successes, this one 6/20, and sep-CMA-ES needs 38% more evaluations). On noisy RL
+sigma is large, is not beaten for many generations (IPOP on Rastrigin n = 10, 20 seeds: with the
+short window CMA-ES solves 18/20 instead of 20/20, CSA-ES 0/20 instead of 6/20, and sep-CMA-ES needs
+39% more evaluations). On noisy RL
 fitness the best-so-far is a maximum over noisy evaluations, which makes that effect stronger.
 
 A new run starts at ``mean0`` (``restart_from="mean0"``: the first run's mean, the paper's m0 = 0
