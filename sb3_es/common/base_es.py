@@ -13,9 +13,11 @@ import io
 import json
 import math
 import numbers
+import os
 import pathlib
 import sys
 import time
+import warnings
 import zipfile
 from collections.abc import Callable, Iterable
 from typing import Any, ClassVar, TypeVar
@@ -41,6 +43,13 @@ SelfBaseES = TypeVar("SelfBaseES", bound="BaseES")
 
 #: name of the zip member holding the strategy state next to SB3's own files
 STRATEGY_STATE_FILE = "es_state.npz"
+#: sigma0 outside this range is accepted with a warning (float32 policy weights lose a smaller step; a
+#: larger one gives weights of 1e4 and more)
+SIGMA0_WARN_RANGE = (1e-6, 1e4)
+#: population sizes / episodes per candidate above these are accepted with a warning (one generation
+#: of 10**7 candidates is ten million episodes and as many weight vectors in memory)
+POPULATION_WARN_SIZE = 10_000
+N_EVAL_EPISODES_WARN = 1_000
 
 
 class BaseES(BaseAlgorithm):
@@ -126,6 +135,10 @@ class BaseES(BaseAlgorithm):
                 raise ValueError(f"restart_kwargs {sorted(restart_kwargs)} need restarts='ipop' or 'bipop', got restarts=None")
         else:
             check_restart_options(restarts, restart_kwargs)
+        if not SIGMA0_WARN_RANGE[0] <= sigma0 <= SIGMA0_WARN_RANGE[1]:
+            warnings.warn(f"sigma0={sigma0!r} is outside {SIGMA0_WARN_RANGE}: the search will hardly move or blow up")
+        if n_eval_episodes > N_EVAL_EPISODES_WARN:
+            warnings.warn(f"n_eval_episodes={n_eval_episodes}: that many episodes per candidate (> {N_EVAL_EPISODES_WARN})")
         super().__init__(
             policy=policy,
             env=env,
@@ -180,6 +193,34 @@ class BaseES(BaseAlgorithm):
                 self.strategy_class, *strategy_args, **strategy_kwargs, regime=self.restarts, **self.restart_kwargs
             )
         self._episode_rng = np.random.default_rng(episode_seed)
+        self._check_worker_count()
+
+    def _check_worker_count(self) -> None:
+        """Warn on a huge population, on more workers than candidates (clamped) or than CPUs (processes)."""
+        population = self.strategy.population_size
+        if population > POPULATION_WARN_SIZE:
+            warnings.warn(
+                f"population_size={population}: that many episodes (x n_eval_episodes) and weight vectors "
+                f"per generation (> {POPULATION_WARN_SIZE})"
+            )
+        if self.n_workers > population and self.restarts is None:  # restarts can grow the population
+            warnings.warn(
+                f"n_workers={self.n_workers} is more than population_size={population}: "
+                f"only {population} workers are started (one candidate each)"
+            )
+        cpus = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
+        started = self.n_workers if self.restarts is not None else min(self.n_workers, population)
+        if self.worker_backend == "process" and started > cpus:
+            warnings.warn(
+                f"n_workers={started} worker processes on {cpus} CPUs: they will only "
+                "take turns (n_workers = number of CPUs is fastest)"
+            )
+
+    def __getstate__(self) -> dict[str, Any]:
+        """Pickle/deepcopy without the live worker pool (pipes, processes, Ray handles): a copy starts its own."""
+        state = self.__dict__.copy()
+        state["_worker_pool"] = None
+        return state
 
     def _excluded_save_params(self) -> list[str]:
         return [*super()._excluded_save_params(), "strategy", "_worker_pool"]
@@ -264,7 +305,10 @@ class BaseES(BaseAlgorithm):
                 policy_kwargs=self.policy._get_constructor_parameters(),
                 wrappers=ObsChain(self.env).worker_wrappers(),
             )
-            self._worker_pool = make_worker_pool(self.worker_backend, self.n_workers, spec, self.ray_address)
+            n_workers = self.n_workers
+            if self.restarts is None:  # more would get no candidate (restarts can grow the population)
+                n_workers = min(n_workers, self.strategy.population_size)
+            self._worker_pool = make_worker_pool(self.worker_backend, n_workers, spec, self.ray_address)
         return self._worker_pool
 
     def close_workers(self) -> None:

@@ -12,9 +12,9 @@ in-process one. No ES math lives here.
 from __future__ import annotations
 
 import copy
-import multiprocessing as mp
 import os
 import traceback
+import warnings
 from collections.abc import Callable
 from dataclasses import dataclass
 from multiprocessing.connection import Connection, wait
@@ -24,6 +24,7 @@ import cloudpickle
 import gymnasium as gym
 import numpy as np
 
+from sb3_es.common import lifecycle
 from sb3_es.common.evaluation import RolloutResult, evaluate_candidates
 from sb3_es.common.vec_slots import build_worker_vec_env
 
@@ -125,10 +126,11 @@ class WorkerState:
         return result.returns, result.lengths, result.obs_moments, result.first_obs, result.final_infos
 
 
-def _process_main(conn: Connection, spec_bytes: bytes) -> None:
+def _process_main(conn: Connection, spec_bytes: bytes, parent_pid: int | None, inherited_fds: tuple[int, ...]) -> None:
     """Loop of a worker process: ("evaluate", args) -> ("ok", result) | ("error", traceback); ("close",)."""
     import signal
 
+    lifecycle.die_with_parent(parent_pid, inherited_fds)  # no orphan: exits when the parent dies, even by SIGKILL
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the main process's business: it closes the pool
     try:
         state = WorkerState(spec_bytes)
@@ -183,9 +185,12 @@ class ProcessWorkerPool:
         self._spec_bytes = cloudpickle.dumps(spec)
         self.max_restarts = max_restarts
         self.bytes_sent = 0
-        # fork: no re-import of the user's __main__ (scripts need no `if __name__ == "__main__"` guard) and
-        # a cheap start; workers touch no torch thread pool (they run numpy and the simulator only)
-        self._ctx = mp.get_context("fork" if "fork" in mp.get_all_start_methods() else "spawn")
+        # fork while no other thread runs: no re-import of the user's __main__ (scripts need no
+        # `if __name__ == "__main__"` guard) and a cheap start; forkserver once threads run (Ray's gRPC
+        # threads, or any other), since forking them can deadlock or crash the child
+        self._threads = lifecycle.foreign_threads()
+        self.start_method = lifecycle.start_method()
+        self._ctx = lifecycle.get_context(self.start_method)
         self._workers: list[tuple[Any, Connection]] = []
         try:
             for _ in range(n_workers):
@@ -198,10 +203,14 @@ class ProcessWorkerPool:
 
     def _start(self) -> tuple[Any, Connection]:
         parent, child = self._ctx.Pipe()
+        if self.start_method == "fork":  # the child closes every parent pipe end it inherits
+            args = (child, self._spec_bytes, os.getpid(), (*lifecycle.PARENT_ENDS, parent.fileno()))
+        else:  # nothing inherited; the parent is the forkserver (which exits with this process)
+            args = (child, self._spec_bytes, None, ())
         saved = {k: os.environ.get(k) for k in SINGLE_THREAD_ENV}
         os.environ.update(SINGLE_THREAD_ENV)  # inherited by the child at start: BLAS pinned to 1 thread
         try:
-            process = self._ctx.Process(target=_process_main, args=(child, self._spec_bytes), daemon=True)
+            process = self._ctx.Process(target=_process_main, args=args, daemon=True)
             process.start()
         finally:
             for key, value in saved.items():
@@ -210,7 +219,17 @@ class ProcessWorkerPool:
                 else:
                     os.environ[key] = value
         child.close()
+        lifecycle.PARENT_ENDS.add(parent.fileno())
         return process, parent
+
+    def _hint(self) -> str:
+        if self.start_method == "fork":
+            return ""
+        return (
+            f" (workers start with {self.start_method} because this process runs other threads: "
+            f"{', '.join(sorted(set(self._threads)))}; a script must then start training under "
+            '`if __name__ == "__main__":`)'
+        )
 
     def _wait_ready(self, i: int) -> None:
         process, conn = self._workers[i]
@@ -218,13 +237,13 @@ class ProcessWorkerPool:
             kind, payload = conn.recv()
         except EOFError as exc:
             process.join(timeout=5)
-            raise WorkerError(f"worker {i} died while starting (exit code {process.exitcode})") from exc
+            raise WorkerError(f"worker {i} died while starting (exit code {process.exitcode}){self._hint()}") from exc
         if kind == "error":
-            raise WorkerError(f"worker {i} failed to start:\n{payload}")
+            raise WorkerError(f"worker {i} failed to start{self._hint()}:\n{payload}")
 
     def _restart(self, i: int) -> None:
         process, conn = self._workers[i]
-        conn.close()
+        _close_parent_end(conn)
         process.join(timeout=1)
         if process.is_alive():  # not dead after all (e.g. a broken pipe): make sure it is
             process.kill()
@@ -308,14 +327,25 @@ class ProcessWorkerPool:
             if process.is_alive():  # pragma: no cover
                 process.kill()
                 process.join()
-            conn.close()
+            _close_parent_end(conn)
         self._workers = []
+
+
+def _close_parent_end(conn: Connection) -> None:
+    if not conn.closed:
+        lifecycle.PARENT_ENDS.discard(conn.fileno())
+        conn.close()
 
 
 class RayWorkerPool:
     """Ray actors (one per worker) that keep their environments between generations.
 
-    Connects to the cluster at ``address`` or ``$RAY_ADDRESS`` when given, else starts a local one.
+    Uses Ray as it finds it when it is initialized; else connects to the cluster at ``address`` or
+    ``$RAY_ADDRESS`` (failing within ``lifecycle.RAY_CONNECT_TIMEOUT`` s when nothing listens there), else
+    starts a local instance bound to 127.0.0.1 without dashboard. What this pool initialized it shuts
+    down in :meth:`close`. A cluster with fewer CPUs than ``n_workers`` gets one actor per CPU (with a
+    warning); actors that are not running within ``lifecycle.RAY_ACTOR_START_TIMEOUT`` s (CPUs taken
+    by other work) give a :class:`WorkerError`.
 
     :param n_workers: number of actors
     :param spec: what each actor builds
@@ -329,17 +359,44 @@ class RayWorkerPool:
         except ImportError as exc:
             raise ImportError('worker_backend="ray" needs Ray: pip install "sb3-es[ray]"') from exc
         self._ray = ray
-        if not ray.is_initialized():
-            address = address or os.environ.get("RAY_ADDRESS")
-            if address:
-                ray.init(address=address, log_to_driver=False)
-            else:
-                ray.init(num_cpus=max(n_workers, 1), include_dashboard=False, log_to_driver=False)
-        self._spec_ref = ray.put(cloudpickle.dumps(spec))
-        self._actor_class = ray.remote(num_cpus=1, runtime_env={"env_vars": SINGLE_THREAD_ENV})(WorkerState)
-        self.max_restarts = max_restarts
-        self.bytes_sent = 0
-        self._actors = [self._actor_class.remote(self._spec_ref) for _ in range(n_workers)]
+        self._actors: list[Any] = []
+        self._owns_ray = lifecycle.init_ray(ray, address or os.environ.get("RAY_ADDRESS"), max(n_workers, 1))
+        try:
+            total = int(ray.cluster_resources().get("CPU", 0))
+            if 1 <= total < n_workers:
+                warnings.warn(
+                    f"The Ray cluster has {total} CPUs, fewer than n_workers={n_workers}: using {total} actors "
+                    "(the result does not depend on the number of workers)",
+                    stacklevel=2,
+                )
+                n_workers = total
+            self._spec_ref = ray.put(cloudpickle.dumps(spec))
+            self._actor_class = ray.remote(num_cpus=1, runtime_env={"env_vars": SINGLE_THREAD_ENV})(WorkerState)
+            self.max_restarts = max_restarts
+            self.bytes_sent = 0
+            self._actors = [self._actor_class.remote(self._spec_ref) for _ in range(n_workers)]
+            self._wait_running(self._actors)
+        except BaseException:
+            self.close()
+            raise
+
+    def _wait_running(self, actors: list[Any]) -> None:
+        """Until each actor runs (bounded): Ray would otherwise queue an unschedulable actor forever."""
+        ray, timeout = self._ray, lifecycle.RAY_ACTOR_START_TIMEOUT
+        refs = [actor.__ray_ready__.remote() for actor in actors]
+        ready, pending = ray.wait(refs, num_returns=len(refs), timeout=timeout)
+        try:
+            ray.get(ready)
+        except ray.exceptions.RayActorError as exc:
+            raise WorkerError(f"a Ray actor failed to start:\n{exc}") from None
+        if pending:
+            total = ray.cluster_resources().get("CPU", 0)
+            free = ray.available_resources().get("CPU", 0)
+            raise WorkerError(
+                f"{len(pending)} of {len(actors)} Ray actors were not running after {timeout:g} s (the cluster has "
+                f"{total:g} CPUs, {free:g} free; each actor needs 1): free CPUs, lower n_workers, or raise "
+                "sb3_es.common.lifecycle.RAY_ACTOR_START_TIMEOUT"
+            )
 
     def evaluate(self, candidates: np.ndarray, task_seeds: np.ndarray, obs_rms: tuple | None) -> RolloutResult:
         """Hand out chunks to free actors (``ray.wait``); merge the results in task order."""
@@ -368,6 +425,7 @@ class RayWorkerPool:
                 if restarts > self.max_restarts:
                     raise WorkerError(f"Ray actor {actor} died {restarts} times in one generation; giving up") from None
                 self._actors[actor] = self._actor_class.remote(self._spec_ref)
+                self._wait_running([self._actors[actor]])
                 submit(actor, chunk)
                 continue
             except ray.exceptions.RayTaskError as exc:
@@ -377,9 +435,13 @@ class RayWorkerPool:
         return _merge([results[k] for k in range(len(chunks))])
 
     def close(self) -> None:
+        """Kill the actors; shut Ray down if this pool initialized it (its processes and ports are then gone)."""
         for actor in self._actors:
             self._ray.kill(actor)
         self._actors = []
+        if self._owns_ray:
+            self._owns_ray = False
+            lifecycle.release_ray(self._ray)
 
 
 def make_worker_pool(backend: str, n_workers: int, spec: WorkerSpec, address: str | None = None) -> Any:

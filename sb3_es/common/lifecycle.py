@@ -1,0 +1,174 @@
+"""Lifecycle of worker processes and of the Ray instance: safe start, no orphans, bounded waits, loopback only.
+
+Helpers for :mod:`sb3_es.common.workers` (no evaluation logic here):
+
+- :func:`start_method`: ``fork`` while this process runs no other thread (cheap, and scripts need no
+  ``if __name__ == "__main__"`` guard), else ``forkserver`` (forking a process that runs Ray's gRPC
+  threads, or any other thread, can deadlock or crash the child);
+- :func:`die_with_parent` and the registry of parent pipe ends: a worker exits when its parent dies,
+  even by SIGKILL;
+- :func:`init_ray` / :func:`release_ray`: a Ray instance that sb3-es starts binds to 127.0.0.1 only,
+  has no dashboard and is shut down when the last pool using it closes; an address with nothing
+  listening fails within :data:`RAY_CONNECT_TIMEOUT` seconds.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import ctypes.util
+import glob
+import multiprocessing as mp
+import os
+import signal
+import socket
+import sys
+import threading
+from typing import Any
+
+#: modules the forkserver imports once, so that each worker forked from it starts fast
+FORKSERVER_PRELOAD = ["sb3_es.common.workers", "sb3_es.policies", "stable_baselines3.common.vec_env"]
+#: seconds to wait for a TCP connection to a Ray address (nothing listening fails at once)
+RAY_CONNECT_TIMEOUT = 10.0
+#: seconds to wait until every Ray actor runs (scheduled on a CPU, its environments built)
+RAY_ACTOR_START_TIMEOUT = 120.0
+LOOPBACK = ("127.0.0.1", "::1", "localhost")
+
+_PR_SET_PDEATHSIG = 1  # from <linux/prctl.h>
+
+
+# ---------------------------------------------------------------------------------------------- start method
+def foreign_threads() -> list[str]:
+    """Threads of this process other than the main one that make ``fork`` unsafe.
+
+    Python threads (``threading``), and on Linux native threads that named themselves (Ray's gRPC and
+    event threads do; BLAS/OpenMP pools keep the process name and are fork-safe).
+    """
+    found = [t.name for t in threading.enumerate() if t is not threading.main_thread()]
+    try:
+        with open("/proc/self/comm") as f:
+            own = f.read().strip()
+        for path in glob.glob("/proc/self/task/*/comm"):
+            with open(path) as f:
+                name = f.read().strip()
+            if name != own:
+                found.append(name)
+    except OSError:  # no /proc (not Linux): Python threads only
+        pass
+    return found
+
+
+def start_method() -> str:
+    """``"fork"`` when it is safe (no other thread runs), else ``"forkserver"`` (``"spawn"`` where neither exists)."""
+    methods = mp.get_all_start_methods()
+    if "fork" in methods and not foreign_threads():
+        return "fork"
+    return "forkserver" if "forkserver" in methods else "spawn"
+
+
+def get_context(method: str) -> Any:
+    """The multiprocessing context for ``method``; the forkserver preloads sb3-es (when it is not running yet)."""
+    ctx = mp.get_context(method)
+    if method == "forkserver":
+        ctx.set_forkserver_preload(FORKSERVER_PRELOAD)
+    return ctx
+
+
+# ---------------------------------------------------------------------------------------------- orphans
+#: file descriptors of the parent ends of every live worker pipe in this process: a forked worker
+#: closes them all, so that only the parent holds them and its death reaches each worker as EOF
+PARENT_ENDS: set[int] = set()
+
+
+def die_with_parent(parent_pid: int | None, inherited_fds: tuple[int, ...]) -> None:
+    """In a new worker: close inherited parent pipe ends; on Linux be SIGKILLed when the parent dies.
+
+    :param parent_pid: pid of the process that forked this one (None: not known, e.g. forkserver)
+    :param inherited_fds: descriptors inherited through ``fork`` that belong to the parent
+    """
+    for fd in inherited_fds:
+        try:
+            os.close(fd)
+        except OSError:
+            pass
+    if sys.platform.startswith("linux"):
+        try:
+            libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6", use_errno=True)
+            libc.prctl(_PR_SET_PDEATHSIG, signal.SIGKILL, 0, 0, 0)
+        except (OSError, AttributeError):  # pragma: no cover - no prctl: the EOF on the pipe still ends the worker
+            pass
+    if parent_pid is not None and os.getppid() != parent_pid:  # the parent died before prctl took effect
+        os._exit(1)
+
+
+# ---------------------------------------------------------------------------------------------- Ray
+_ray_users = 0  # pools using the Ray connection/instance that sb3-es opened (0: none, or opened by the user)
+
+
+def check_ray_address(address: str, timeout: float = RAY_CONNECT_TIMEOUT) -> None:
+    """Fail within ``timeout`` seconds when nothing accepts TCP connections at ``address`` (Ray itself would retry forever).
+
+    :param address: ``host:port`` or ``ray://host:port`` (``"auto"`` and ``"local"`` are left to Ray)
+    :param timeout: seconds to wait for the connection
+    """
+    if address in ("auto", "local"):
+        return
+    hostport = address.split("://", 1)[1] if "://" in address else address
+    host, _, port = hostport.rpartition(":")
+    host = host.strip("[]")
+    if not host or not port.isdigit():
+        raise ValueError(f"ray_address must be 'host:port' or 'ray://host:port', got {address!r}")
+    try:
+        socket.create_connection((host, int(port)), timeout=timeout).close()
+    except OSError as exc:
+        raise ConnectionError(
+            f"No Ray cluster reachable at {address!r} within {timeout:g} s ({exc}). Start one there "
+            "(`ray start --head --port=...`), pass the right ray_address, or unset ray_address and $RAY_ADDRESS "
+            "to let sb3-es start a local Ray instance."
+        ) from None
+
+
+def init_ray(ray: Any, address: str | None, num_cpus: int) -> bool:
+    """Connect to ``address`` (checked first), or start a local Ray instance bound to 127.0.0.1 without dashboard.
+
+    :param ray: the ``ray`` module
+    :param address: cluster address (None: start a local instance)
+    :param num_cpus: CPUs of a local instance
+    :return: True if this call initialized Ray (then :func:`release_ray` shuts it down)
+    """
+    global _ray_users
+    if ray.is_initialized():
+        if _ray_users > 0:  # ours: share it, shut it down with the last pool
+            _ray_users += 1
+            return True
+        return False  # the user's: leave it alone
+    if address:
+        check_ray_address(address)
+        ray.init(address=address, log_to_driver=False)
+    else:
+        # Ray resolves a loopback node address to the machine's public one, unless clusters are disabled
+        # (what RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER=0 does); every server of the node then binds to 127.0.0.1
+        from ray._private import ray_constants
+
+        saved = ray_constants.ENABLE_RAY_CLUSTER
+        ray_constants.ENABLE_RAY_CLUSTER = False
+        try:
+            ray.init(num_cpus=num_cpus, include_dashboard=False, log_to_driver=False, _node_ip_address="127.0.0.1")
+        finally:
+            ray_constants.ENABLE_RAY_CLUSTER = saved
+        node_ip = ray.util.get_node_ip_address()
+        if node_ip not in LOOPBACK:  # pragma: no cover - a Ray version that ignores the setting
+            ray.shutdown()
+            raise RuntimeError(
+                f"The local Ray instance would listen on {node_ip}, not only on 127.0.0.1. Start Ray yourself with "
+                "the settings of your network (`ray start --head --node-ip-address=...`) and pass ray_address."
+            )
+    _ray_users = 1
+    return True
+
+
+def release_ray(ray: Any) -> None:
+    """One pool less on the Ray instance sb3-es opened; the last one shuts it down (all its processes exit)."""
+    global _ray_users
+    _ray_users = max(_ray_users - 1, 0)
+    if _ray_users == 0 and ray.is_initialized():
+        ray.shutdown()

@@ -1,0 +1,384 @@
+"""Worker lifecycle under faults: orphans, start method, copies, argument checks, Ray binding/hangs, a real cluster."""
+
+import copy
+import os
+import pickle
+import signal
+import socket
+import subprocess
+import sys
+import textwrap
+import threading
+import time
+
+import gymnasium as gym
+import numpy as np
+import psutil
+import pytest
+from stable_baselines3.common.callbacks import BaseCallback
+from stable_baselines3.common.env_util import make_vec_env
+
+from sb3_es import CMAES, CSAES
+from sb3_es.common import lifecycle
+from sb3_es.common.workers import WorkerError
+
+LOOPBACK_IPS = {"127.0.0.1", "::1", "::ffff:127.0.0.1"}
+
+
+def _alive(pid):
+    try:
+        return psutil.Process(pid).status() != psutil.STATUS_ZOMBIE
+    except psutil.NoSuchProcess:
+        return False
+
+
+def _wait_gone(pids, seconds):
+    deadline = time.monotonic() + seconds
+    while time.monotonic() < deadline and any(_alive(p) for p in pids):
+        time.sleep(0.1)
+    return [p for p in pids if _alive(p)]
+
+
+def _kill(pids):
+    for pid in pids:
+        try:
+            os.kill(pid, signal.SIGKILL)
+        except ProcessLookupError:
+            pass
+
+
+# ---------------------------------------------------------------------------------------------- orphans (item 7)
+_PARENT = """
+import sys, threading, time
+import gymnasium as gym
+from sb3_es import CSAES
+
+class Slow(gym.Wrapper):
+    def step(self, action):
+        time.sleep(0.01)
+        return self.env.step(action)
+
+if __name__ == "__main__":
+    if sys.argv[1] == "thread":  # a running thread: workers start with forkserver
+        threading.Thread(target=time.sleep, args=(3600,), daemon=True).start()
+    model = CSAES("LinearPolicy", "CartPole-v1", population_size=4, n_workers=2,
+                  env_factory=lambda: Slow(gym.make("CartPole-v1")))
+    pool = model._workers()
+    print(pool.start_method, *pool.pids, flush=True)
+    model.learn(10**7)  # busy in episodes when the parent is killed
+"""
+
+
+@pytest.mark.parametrize(("threads", "sig"), [("none", signal.SIGKILL), ("none", signal.SIGTERM), ("thread", signal.SIGKILL)])
+def test_workers_exit_when_their_parent_is_killed(tmp_path, threads, sig):
+    script = tmp_path / "parent.py"
+    script.write_text(_PARENT)
+    parent = subprocess.Popen([sys.executable, str(script), threads], stdout=subprocess.PIPE, text=True)
+    pids = []
+    try:
+        method, *pids = parent.stdout.readline().split()
+        pids = [int(p) for p in pids]
+        assert len(pids) == 2 and method == ("fork" if threads == "none" else "forkserver")
+        time.sleep(1.0)  # workers are inside their chunk's episodes
+        parent.send_signal(sig)
+        parent.wait(timeout=10)
+        assert _wait_gone(pids, 5) == [], "workers outlived their killed parent"
+    finally:
+        parent.kill()
+        parent.wait()
+        _kill(pids)
+
+
+def test_script_without_main_guard_still_trains_on_forked_workers(tmp_path):
+    script = tmp_path / "unguarded.py"
+    script.write_text(textwrap.dedent("""
+        import os
+        from sb3_es import CSAES
+        model = CSAES("LinearPolicy", "CartPole-v1", population_size=4, n_workers=2, seed=0)
+        pool = model._workers()
+        assert pool.start_method == "fork" and all(p.ppid() == os.getpid() for p in __import__("psutil").Process().children())
+        model.learn(1000)
+        print("trained", model.num_timesteps)
+    """))
+    out = subprocess.run([sys.executable, str(script)], capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.startswith("trained")
+
+
+# ---------------------------------------------------------------------------------------------- start method (item 11)
+def test_workers_start_with_forkserver_while_a_thread_runs_and_give_the_same_result():
+    reference = CSAES("LinearPolicy", make_vec_env("CartPole-v1", n_envs=2), population_size=4, seed=3)
+    reference.learn(1200)
+    stop = threading.Event()
+    thread = threading.Thread(target=stop.wait, daemon=True)
+    thread.start()
+    try:
+        model = CSAES("LinearPolicy", make_vec_env("CartPole-v1", n_envs=2), population_size=4, seed=3, n_workers=2)
+        pool = model._workers()
+        assert pool.start_method == "forkserver"
+        # forked from the forkserver, not from this (threaded) process
+        assert all(psutil.Process(pid).ppid() != os.getpid() for pid in pool.pids)
+        model.learn(1200)
+    finally:
+        stop.set()
+        thread.join()
+    np.testing.assert_array_equal(model.strategy.mean, reference.strategy.mean)
+    assert model.num_timesteps == reference.num_timesteps
+
+
+# ---------------------------------------------------------------------------------------------- copies (item 12)
+class _CopyWhileRunning(BaseCallback):
+    def __init__(self):
+        super().__init__()
+        self.copies = []
+
+    def _on_rollout_end(self):
+        assert self.model._worker_pool is not None  # workers are live
+        state = (self.model.strategy.generation, self.model.strategy.mean.copy())
+        self.copies.append((copy.deepcopy(self.model), state))
+        self.copies.append((pickle.loads(pickle.dumps(self.model)), state))
+
+    def _on_step(self):
+        return True
+
+
+def test_deepcopy_and_pickle_of_a_model_while_its_workers_run():
+    reference = CSAES("LinearPolicy", make_vec_env("CartPole-v1", n_envs=2), population_size=4, seed=4)
+    reference.learn(1000)
+    callback = _CopyWhileRunning()
+    model = CSAES("LinearPolicy", make_vec_env("CartPole-v1", n_envs=2), population_size=4, seed=4, n_workers=2)
+    model.learn(1000, callback=callback)
+    np.testing.assert_array_equal(model.strategy.mean, reference.strategy.mean)  # the original trained on
+    assert len(callback.copies) == 2 * model.strategy.generation
+    for clone, (generation, mean) in callback.copies:
+        assert clone._worker_pool is None and clone.strategy.generation == generation
+        np.testing.assert_array_equal(clone.strategy.mean, mean)
+
+
+# ---------------------------------------------------------------------------------------------- argument checks (item 10)
+class _Pids(BaseCallback):
+    def _on_rollout_end(self):
+        self.pids = list(self.model._worker_pool.pids)
+
+    def _on_step(self):
+        return True
+
+
+def test_more_workers_than_candidates_are_clamped_with_a_warning():
+    with pytest.warns(UserWarning, match=r"n_workers=8 is more than population_size=2: only 2 workers are started"):
+        model = CSAES("LinearPolicy", "CartPole-v1", population_size=2, n_workers=8, seed=0)
+    recorder = _Pids()
+    model.learn(200, callback=recorder)
+    assert len(recorder.pids) == 2
+
+
+def test_more_worker_processes_than_cpus_warn(monkeypatch):
+    monkeypatch.setattr(os, "sched_getaffinity", lambda pid: {0})
+    with pytest.warns(UserWarning, match=r"n_workers=2 worker processes on 1 CPUs"):
+        CSAES("LinearPolicy", "CartPole-v1", population_size=4, n_workers=2)
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "match"),
+    [
+        (dict(sigma0=1e-300), r"sigma0=1e-300 is outside"),
+        (dict(sigma0=1e300), r"sigma0=1e\+300 is outside"),
+        (dict(population_size=20_001), r"population_size=20001"),
+        (dict(n_eval_episodes=10**7), r"n_eval_episodes=10000000"),
+    ],
+)
+def test_extreme_settings_warn(kwargs, match):
+    with pytest.warns(UserWarning, match=match):
+        CSAES("LinearPolicy", "CartPole-v1", **kwargs)
+
+
+# ---------------------------------------------------------------------------------------------- Ray (items 6, 9)
+def _listening(procs):
+    found = []
+    for proc in procs:
+        try:
+            found += [(proc.name(), c.laddr) for c in proc.net_connections(kind="inet") if c.status == psutil.CONN_LISTEN]
+        except psutil.Error:
+            pass
+    return found
+
+
+class _RaySockets(BaseCallback):
+    def _on_rollout_end(self):
+        me = psutil.Process()
+        self.children = me.children(recursive=True)
+        self.sockets = _listening([me, *self.children])
+
+    def _on_step(self):
+        return True
+
+
+@pytest.mark.ray
+def test_local_ray_listens_on_loopback_only_and_is_shut_down_after_learn(monkeypatch):
+    ray = pytest.importorskip("ray")
+    monkeypatch.delenv("RAY_ADDRESS", raising=False)
+    assert not ray.is_initialized()
+    probe = _RaySockets()
+    model = CSAES("LinearPolicy", "CartPole-v1", population_size=4, n_workers=2, worker_backend="ray", seed=0)
+    try:
+        model.learn(300, callback=probe)
+    finally:
+        ray.shutdown()
+    assert len(probe.sockets) >= 3, probe.sockets  # GCS, raylet, workers
+    assert {addr.ip for _, addr in probe.sockets} <= LOOPBACK_IPS, probe.sockets
+    assert not any(name.startswith("dashboard") for name, _ in probe.sockets)
+    assert not ray.is_initialized()  # learn shut down the instance it started
+    assert _wait_gone([p.pid for p in probe.children], 15) == []
+
+
+@pytest.mark.ray
+@pytest.mark.timeout(60)
+@pytest.mark.parametrize("how", ["argument", "environment"])
+def test_ray_address_with_nothing_listening_fails_fast(monkeypatch, how):
+    pytest.importorskip("ray")
+    kwargs = dict(ray_address="localhost:1")
+    if how == "environment":
+        monkeypatch.setenv("RAY_ADDRESS", "127.0.0.1:1")
+        kwargs = {}
+    model = CSAES("LinearPolicy", "CartPole-v1", population_size=4, n_workers=2, worker_backend="ray", **kwargs)
+    start = time.monotonic()
+    with pytest.raises(ConnectionError, match=r"No Ray cluster reachable at .*:1.*ray start --head"):
+        model.learn(100)
+    assert time.monotonic() - start < lifecycle.RAY_CONNECT_TIMEOUT + 5
+
+
+def test_malformed_ray_address_is_refused():
+    with pytest.raises(ValueError, match="ray_address must be 'host:port'"):
+        lifecycle.check_ray_address("no-port-here")
+
+
+@pytest.mark.ray
+@pytest.mark.timeout(240)
+def test_too_few_ray_cpus_adapt_and_busy_cpus_time_out(monkeypatch):
+    ray = pytest.importorskip("ray")
+    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)  # the user's instance
+    try:
+        reference = CSAES("LinearPolicy", "CartPole-v1", population_size=6, seed=1)
+        reference.learn(800)
+        model = CSAES("LinearPolicy", "CartPole-v1", population_size=6, seed=1, n_workers=3, worker_backend="ray")
+        with pytest.warns(UserWarning, match=r"has 2 CPUs, fewer than n_workers=3: using 2 actors"):
+            model.learn(800)
+        np.testing.assert_array_equal(model.strategy.mean, reference.strategy.mean)
+        assert ray.is_initialized()  # the user's instance is left running
+
+        blocker = ray.remote(num_cpus=1)(type("Blocker", (), {}))
+        held = blocker.remote()
+        ray.get(held.__ray_ready__.remote())  # one of the two CPUs is taken
+        monkeypatch.setattr(lifecycle, "RAY_ACTOR_START_TIMEOUT", 5.0)
+        model = CSAES("LinearPolicy", "CartPole-v1", population_size=6, n_workers=2, worker_backend="ray")
+        start = time.monotonic()
+        with pytest.raises(WorkerError, match=r"1 of 2 Ray actors were not running after 5 s .*2 CPUs, 0 free"):
+            model.learn(800)
+        assert time.monotonic() - start < 30
+        assert model._worker_pool is None and ray.is_initialized()
+    finally:
+        ray.shutdown()
+
+
+# ---------------------------------------------------------------------------------------------- a real cluster (item 21)
+def _free_port():
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _tree(popen):
+    try:
+        proc = psutil.Process(popen.pid)
+        return [proc, *proc.children(recursive=True)]
+    except psutil.NoSuchProcess:
+        return []
+
+
+def _kill_once_factory(marker):
+    """A CartPole whose process SIGKILLs itself at step 10 of an episode, once (class defined here: pickled by value)."""
+
+    class KillOnce(gym.Wrapper):
+        def step(self, action):
+            self.t = getattr(self, "t", 0) + 1
+            if self.t == 10 and not os.path.exists(marker):
+                open(marker, "w").close()
+                os.kill(os.getpid(), signal.SIGKILL)
+            return self.env.step(action)
+
+    return lambda: KillOnce(gym.make("CartPole-v1"))
+
+
+@pytest.fixture
+def two_node_ray_cluster(tmp_path):
+    """A head and a worker node (1 CPU each) on 127.0.0.1, started with the ray CLI and stopped by pid."""
+    pytest.importorskip("ray")
+    import shutil
+    import tempfile
+
+    ray_cli = shutil.which("ray") or pytest.skip("no ray CLI")
+    port = _free_port()
+    temp_dir = tempfile.mkdtemp(prefix="sb3es-ray-", dir="/tmp")  # short: Ray's socket paths must fit 107 bytes
+    env = dict(os.environ, RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER="0")  # keeps 127.0.0.1 (else Ray picks the public IP)
+    common = ["--node-ip-address", "127.0.0.1", "--num-cpus", "1", "--block", "--disable-usage-stats"]
+    nodes, seen = [], {}
+
+    def start(args, log):
+        popen = subprocess.Popen([ray_cli, "start", *args, *common], env=env, stdout=log, stderr=subprocess.STDOUT)
+        nodes.append(popen)
+        return popen
+
+    def wait_for(path, text, seconds):
+        deadline = time.monotonic() + seconds
+        while time.monotonic() < deadline:
+            for popen in nodes:
+                seen.update({p.pid: p for p in _tree(popen)})
+            if text in path.read_text():
+                return
+            time.sleep(0.5)
+        raise TimeoutError(f"ray start did not report {text!r} within {seconds} s:\n{path.read_text()}")
+
+    head_log, node_log = tmp_path / "head.log", tmp_path / "node.log"
+    try:
+        with open(head_log, "w") as log:
+            start(["--head", "--port", str(port), "--include-dashboard", "false", "--temp-dir", temp_dir], log)
+        wait_for(head_log, "Ray runtime started", 90)
+        with open(node_log, "w") as log:
+            start(["--address", f"127.0.0.1:{port}"], log)
+        wait_for(node_log, "Ray runtime started", 90)
+        yield f"127.0.0.1:{port}", nodes, seen
+    finally:
+        for popen in nodes:
+            seen.update({p.pid: p for p in _tree(popen)})
+        for popen in reversed(nodes):  # ray start --block stops its node's processes on SIGTERM
+            popen.terminate()
+        for popen in nodes:
+            try:
+                popen.wait(timeout=30)
+            except subprocess.TimeoutExpired:
+                popen.kill()
+        _kill([pid for pid, proc in seen.items() if _alive(pid) and proc.is_running()])
+        shutil.rmtree(temp_dir, ignore_errors=True)
+
+
+@pytest.mark.ray
+@pytest.mark.timeout(300)
+def test_two_node_cluster_survives_a_killed_actor_and_matches_in_process(two_node_ray_cluster, tmp_path):
+    import ray
+
+    address, nodes, _ = two_node_ray_cluster
+    reference = CMAES("LinearPolicy", make_vec_env("CartPole-v1", n_envs=2), population_size=6, seed=8)
+    reference.learn(2000)
+    marker = str(tmp_path / "killed")
+    model = CMAES("LinearPolicy", make_vec_env("CartPole-v1", n_envs=2), population_size=6, seed=8, n_workers=2,
+                  worker_backend="ray", ray_address=address, env_factory=_kill_once_factory(marker))  # fmt: skip
+    try:
+        model.learn(2000)
+    finally:
+        ray.shutdown()
+    assert os.path.exists(marker), "no actor was killed"
+    np.testing.assert_array_equal(model.strategy.mean, reference.strategy.mean)
+    assert model.num_timesteps == reference.num_timesteps
+    # every server of both nodes listened on the loopback interface only
+    sockets = _listening([p for popen in nodes for p in _tree(popen)])
+    assert sockets and {addr.ip for _, addr in sockets} <= LOOPBACK_IPS, sockets
