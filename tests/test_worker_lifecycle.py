@@ -316,21 +316,23 @@ def two_node_ray_cluster(tmp_path):
     import shutil
     import tempfile
 
-    ray_cli = shutil.which("ray") or pytest.skip("no ray CLI")
     port = _free_port()
     temp_dir = tempfile.mkdtemp(prefix="sb3es-ray-", dir="/tmp")  # short: Ray's socket paths must fit 107 bytes
-    env = dict(os.environ, RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER="0")  # keeps 127.0.0.1 (else Ray picks the public IP)
+    # the `ray` CLI, except that Ray's replacement of a loopback address by the machine's public one (in
+    # --node-ip-address and --address) is switched off: every server of both nodes then binds to 127.0.0.1
+    ray_cli = [sys.executable, "-c", "import ray._private.services as s; s.resolve_ip_for_localhost = lambda host: host; "
+               "from ray.scripts.scripts import main; main()"]  # fmt: skip
     common = ["--node-ip-address", "127.0.0.1", "--num-cpus", "1", "--block", "--disable-usage-stats"]
     nodes, seen = [], {}
 
     def start(args, log):
-        popen = subprocess.Popen([ray_cli, "start", *args, *common], env=env, stdout=log, stderr=subprocess.STDOUT)
+        popen = subprocess.Popen([*ray_cli, "start", *args, *common], stdout=log, stderr=subprocess.STDOUT)
         nodes.append(popen)
         return popen
 
     def wait_for(path, text, seconds):
         deadline = time.monotonic() + seconds
-        while time.monotonic() < deadline:
+        while time.monotonic() < deadline and all(popen.poll() is None for popen in nodes):
             for popen in nodes:
                 seen.update({p.pid: p for p in _tree(popen)})
             if text in path.read_text():

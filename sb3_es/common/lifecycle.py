@@ -14,6 +14,7 @@ Helpers for :mod:`sb3_es.common.workers` (no evaluation logic here):
 
 from __future__ import annotations
 
+import contextlib
 import ctypes
 import ctypes.util
 import glob
@@ -23,6 +24,7 @@ import signal
 import socket
 import sys
 import threading
+from collections.abc import Iterator
 from typing import Any
 
 #: modules the forkserver imports once, so that each worker forked from it starts fast
@@ -104,14 +106,15 @@ def die_with_parent(parent_pid: int | None, inherited_fds: tuple[int, ...]) -> N
 _ray_users = 0  # pools using the Ray connection/instance that sb3-es opened (0: none, or opened by the user)
 
 
-def check_ray_address(address: str, timeout: float = RAY_CONNECT_TIMEOUT) -> None:
+def check_ray_address(address: str, timeout: float = RAY_CONNECT_TIMEOUT) -> str | None:
     """Fail within ``timeout`` seconds when nothing accepts TCP connections at ``address`` (Ray itself would retry forever).
 
     :param address: ``host:port`` or ``ray://host:port`` (``"auto"`` and ``"local"`` are left to Ray)
     :param timeout: seconds to wait for the connection
+    :return: the address's host (None for ``"auto"`` / ``"local"``)
     """
     if address in ("auto", "local"):
-        return
+        return None
     hostport = address.split("://", 1)[1] if "://" in address else address
     host, _, port = hostport.rpartition(":")
     host = host.strip("[]")
@@ -125,6 +128,7 @@ def check_ray_address(address: str, timeout: float = RAY_CONNECT_TIMEOUT) -> Non
             "(`ray start --head --port=...`), pass the right ray_address, or unset ray_address and $RAY_ADDRESS "
             "to let sb3-es start a local Ray instance."
         ) from None
+    return host
 
 
 def init_ray(ray: Any, address: str | None, num_cpus: int) -> bool:
@@ -142,19 +146,12 @@ def init_ray(ray: Any, address: str | None, num_cpus: int) -> bool:
             return True
         return False  # the user's: leave it alone
     if address:
-        check_ray_address(address)
-        ray.init(address=address, log_to_driver=False)
+        host = check_ray_address(address)
+        with _keep_loopback(host in LOOPBACK):  # a cluster on 127.0.0.1 is reached there, not at the public IP
+            ray.init(address=address, log_to_driver=False)
     else:
-        # Ray resolves a loopback node address to the machine's public one, unless clusters are disabled
-        # (what RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER=0 does); every server of the node then binds to 127.0.0.1
-        from ray._private import ray_constants
-
-        saved = ray_constants.ENABLE_RAY_CLUSTER
-        ray_constants.ENABLE_RAY_CLUSTER = False
-        try:
+        with _keep_loopback(True):  # every server of the new node then binds to 127.0.0.1
             ray.init(num_cpus=num_cpus, include_dashboard=False, log_to_driver=False, _node_ip_address="127.0.0.1")
-        finally:
-            ray_constants.ENABLE_RAY_CLUSTER = saved
         node_ip = ray.util.get_node_ip_address()
         if node_ip not in LOOPBACK:  # pragma: no cover - a Ray version that ignores the setting
             ray.shutdown()
@@ -164,6 +161,23 @@ def init_ray(ray: Any, address: str | None, num_cpus: int) -> bool:
             )
     _ray_users = 1
     return True
+
+
+@contextlib.contextmanager
+def _keep_loopback(active: bool) -> Iterator[None]:
+    """Ray replaces a loopback node or cluster address by the machine's public one, unless multi-node
+    clusters are disabled (what ``RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER=0`` sets): disable them meanwhile."""
+    if not active:
+        yield
+        return
+    from ray._private import ray_constants
+
+    saved = ray_constants.ENABLE_RAY_CLUSTER
+    ray_constants.ENABLE_RAY_CLUSTER = False
+    try:
+        yield
+    finally:
+        ray_constants.ENABLE_RAY_CLUSTER = saved
 
 
 def release_ray(ray: Any) -> None:
