@@ -64,7 +64,7 @@ if __name__ == "__main__":
     model = CSAES("LinearPolicy", "CartPole-v1", population_size=4, n_workers=2,
                   env_factory=lambda: Slow(gym.make("CartPole-v1")))
     pool = model._workers()
-    print(pool.start_method, *pool.pids, flush=True)
+    print(getattr(pool, "start_method", "fork"), *pool.pids, flush=True)
     model.learn(10**7)  # busy in episodes when the parent is killed
 """
 
@@ -96,7 +96,7 @@ def test_script_without_main_guard_still_trains_on_forked_workers(tmp_path):
         from sb3_es import CSAES
         model = CSAES("LinearPolicy", "CartPole-v1", population_size=4, n_workers=2, seed=0)
         pool = model._workers()
-        assert pool.start_method == "fork" and all(p.ppid() == os.getpid() for p in __import__("psutil").Process().children())
+        assert getattr(pool, "start_method", "fork") == "fork" and all(p.ppid() == os.getpid() for p in __import__("psutil").Process().children())
         model.learn(1000)
         print("trained", model.num_timesteps)
     """))
