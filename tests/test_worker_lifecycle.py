@@ -93,10 +93,12 @@ def test_script_without_main_guard_still_trains_on_forked_workers(tmp_path):
     script = tmp_path / "unguarded.py"
     script.write_text(textwrap.dedent("""
         import os
+        import psutil
         from sb3_es import CSAES
         model = CSAES("LinearPolicy", "CartPole-v1", population_size=4, n_workers=2, seed=0)
         pool = model._workers()
-        assert getattr(pool, "start_method", "fork") == "fork" and all(p.ppid() == os.getpid() for p in __import__("psutil").Process().children())
+        assert getattr(pool, "start_method", "fork") == "fork"
+        assert all(psutil.Process(pid).ppid() == os.getpid() for pid in pool.pids)
         model.learn(1000)
         print("trained", model.num_timesteps)
     """))
