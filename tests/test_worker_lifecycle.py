@@ -206,9 +206,13 @@ def _listening(procs):
 
 
 class _RaySockets(BaseCallback):
+    def __init__(self):
+        super().__init__()
+        self.before = {p.pid for p in psutil.Process().children(recursive=True)}  # e.g. a forkserver of earlier tests
+
     def _on_rollout_end(self):
         me = psutil.Process()
-        self.children = me.children(recursive=True)
+        self.children = [p for p in me.children(recursive=True) if p.pid not in self.before]  # Ray's processes
         self.sockets = _listening([me, *self.children])
 
     def _on_step(self):
