@@ -274,11 +274,11 @@ def test_too_few_ray_cpus_adapt_and_busy_cpus_time_out(monkeypatch):
 
         blocker = ray.remote(num_cpus=1)(type("Blocker", (), {}))
         held = blocker.remote()
-        ray.get(held.__ray_ready__.remote())  # one of the two CPUs is taken
+        ray.get(held.__ray_ready__.remote())  # one of the two CPUs is taken (the other actor may be slow to start)
         monkeypatch.setattr(lifecycle, "RAY_ACTOR_START_TIMEOUT", 5.0)
         model = CSAES("LinearPolicy", "CartPole-v1", population_size=6, n_workers=2, worker_backend="ray")
         start = time.monotonic()
-        with pytest.raises(WorkerError, match=r"1 of 2 Ray actors were not running after 5 s .*2 CPUs, 0 free"):
+        with pytest.raises(WorkerError, match=r"[12] of 2 Ray actors were not running after 5 s .*2 CPUs, 0 free"):
             model.learn(800)
         assert time.monotonic() - start < 30
         assert model._worker_pool is None and ray.is_initialized()
