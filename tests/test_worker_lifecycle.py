@@ -174,6 +174,14 @@ def test_more_workers_than_candidates_are_clamped_with_a_warning():
     assert len(recorder.pids) == 2
 
 
+def test_restarts_that_can_grow_the_population_keep_every_worker(recwarn):
+    model = CSAES("LinearPolicy", "CartPole-v1", population_size=2, n_workers=3, seed=0, restarts="ipop")
+    assert not [w for w in recwarn if "more than population_size" in str(w.message)]
+    recorder = _Pids()
+    model.learn(100, callback=recorder)
+    assert len(recorder.pids) == 3
+
+
 def test_more_worker_processes_than_cpus_warn(monkeypatch):
     monkeypatch.setattr(os, "sched_getaffinity", lambda pid: {0})
     with pytest.warns(UserWarning, match=r"n_workers=2 worker processes on 1 CPUs"):
