@@ -50,5 +50,7 @@ def main(argv: list[str] | None = None) -> int:
     report.add_argument("--record-dir", default=DEFAULT_RECORD_DIR, help="folder of the per-run records ('' for none)")
     report.add_argument("--log-folder", default=None, help="also report finished runs of this log folder not yet recorded")
     report.add_argument("--out", default="docs/results")
+    report.add_argument("--regime", default=None,
+                        help="add a 'regime' column with this value to summary.csv (docs/results/restarts)")  # fmt: skip
     args = parser.parse_args(argv)
     return cmd_run(args) if args.command == "run" else cmd_report(args)

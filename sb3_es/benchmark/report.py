@@ -185,11 +185,34 @@ def write_readme(summary: list[dict], out: Path, figures: list[Path] | dict[Path
             _fmt(row["paper_timesteps_to_threshold"]),
         ]  # fmt: skip
         lines.append("| " + " | ".join(cells) + " |")
+    lines += restarts_table(summary, out / "restarts" / "summary.csv")
     lines += ["", "## Curves", ""] + [f"![{p.stem}]({p.name})" for p in figures]
     notes = out / "NOTES.md"
     if notes.exists():
         lines += ["", notes.read_text()]
     (out / "README.md").write_text("\n".join(lines) + "\n")
+
+
+def restarts_table(summary: list[dict], restarts_csv: Path) -> list[str]:
+    """README lines: the runs with restarts (``restarts/summary.csv``) beside the paper-faithful rows, if any."""
+    if not restarts_csv.exists():
+        return []
+    with open(restarts_csv) as f:
+        rows = list(csv.DictReader(f))
+    plain = {(r["env"], r["algo"]): r for r in summary}
+    lines = ["", "## With restarts (beyond the paper)", "",
+             "The same evaluation with `restarts` on (data in `restarts/`): the paper's "
+             "metric, mean (std) over seeds, beside the paper-faithful runs above and the paper.", "",
+             "| env | algo | regime | seeds | with restarts | without | paper |", "|---|---|---|---|---|---|---|"]  # fmt: skip
+    for row in rows:
+        base = plain.get((row["env"], row["algo"]))
+        without = "-" if base is None else (
+            f"{_fmt(base['max_return_best_candidate_mean'])} ({_fmt(base['max_return_best_candidate_std'])})")
+        cells = [row["env"], PAPER_LABELS.get(row["algo"], row["algo"]), row.get("regime", "-"), row["n_seeds"],
+                 f"{_fmt(float(row['max_return_best_candidate_mean']))} ({_fmt(float(row['max_return_best_candidate_std']))})",
+                 without, _fmt(row["paper_max_return"] and float(row["paper_max_return"]))]  # fmt: skip
+        lines.append("| " + " | ".join(cells) + " |")
+    return lines
 
 
 def headline_table(summary: list[dict]) -> str:
@@ -241,8 +264,12 @@ def cmd_report(args: argparse.Namespace) -> int:
               file=sys.stderr)  # fmt: skip
         return 1
     summary = summarize(rows)
+    fields = SUMMARY_FIELDS
+    if args.regime:
+        fields = [*SUMMARY_FIELDS, "regime"]
+        summary = [dict(row, regime=args.regime) for row in summary]
     with open(out / "summary.csv", "w", newline="") as f:
-        writer = csv.DictWriter(f, fieldnames=SUMMARY_FIELDS)
+        writer = csv.DictWriter(f, fieldnames=fields)
         writer.writeheader()
         writer.writerows(summary)
     figures = plot_curves(rows, out)
