@@ -5,16 +5,32 @@ Canonical (mu/mu_w, lambda)-CMA-ES of N. Hansen, "The CMA Evolution Strategy: A 
 
 At large n the eigendecomposition C = B D^2 B^T dominates the cost (O(n^3)). As the tutorial
 recommends (Appendix B.2, "strategy internal numerical effort"), B and D are recomputed only
-every max(1, ceil(1 / (10 n (c_1 + c_mu)))) generations; in between the stale B, D serve both
+every I = max(1, ceil(1 / (10 n (c_1 + c_mu)))) generations; in between the stale B, D serve both
 sampling and whitening, which keeps the two consistent. Above ``SMALL_N``, C is stored in its lower
 triangle only (Fortran order) so that the rank-one + rank-mu update runs in place as one BLAS
 syrk, and the eigendecomposition (LAPACK syevr, O(n) workspace) works on a copy in the old B's
 buffer: peak memory is three n x n float64 matrices (C, the work copy, the new B).
+
+From ``BACKGROUND_MIN_N`` on, the decomposition of the C of generation g runs in a background
+thread (LAPACK releases the GIL) while the next generations are evaluated, and is adopted at
+generation g + I, waiting for the thread if it is not done: the switch happens at a generation fixed
+by the algorithm, never by thread timing, and the next decomposition starts at the same generation.
+B, D then lag C by I to 2 I - 1 generations instead of 0 to I - 1. ``get_state`` waits for a running
+decomposition and stores its result, so a restored strategy adopts it at the same generation; the
+state is one n x n matrix larger while a decomposition is pending (that is, almost always), and so is
+the peak memory (four n x n matrices). While a decomposition is pending, BLAS is limited to one
+thread in this process (threadpoolctl), so that the eigendecomposition and the caller each have a
+core and every BLAS call runs with a thread count that the strategy state determines (OpenBLAS's
+products differ in the last bits between thread counts). A fork waits for running decompositions.
 """
 
 from __future__ import annotations
 
 import math
+import os
+import threading
+import weakref
+from typing import Any
 
 import numpy as np
 import scipy.linalg
@@ -25,27 +41,141 @@ from sb3_es.strategies.base import CovarianceAdaptation
 
 #: up to this n, C takes at most 32 MiB and numpy's faster (but workspace-hungry) eigh is used
 SMALL_N = 2048
+#: from this n on, the eigendecomposition runs in a background thread and is adopted I generations later
+BACKGROUND_MIN_N = SMALL_N + 1
+
+#: running decomposition threads, joined before a fork (a forked child must not inherit a half-done
+#: LAPACK call, nor locks held by it)
+_RUNNING: weakref.WeakSet[threading.Thread] = weakref.WeakSet()
+
+
+def _join_running_threads() -> None:
+    for thread in list(_RUNNING):
+        thread.join()
+
+
+if hasattr(os, "register_at_fork"):
+    os.register_at_fork(before=_join_running_threads)
+
+
+class _BlasLimit:
+    """One BLAS thread in the process while at least one decomposition is pending (reference counted)."""
+
+    def __init__(self) -> None:
+        self._lock = threading.Lock()
+        self._users = 0
+        self._limiter: Any = None
+
+    def acquire(self) -> None:
+        with self._lock:
+            if self._users == 0:
+                from threadpoolctl import threadpool_limits
+
+                self._limiter = threadpool_limits(limits=1, user_api="blas")
+            self._users += 1
+
+    def release(self) -> None:
+        with self._lock:
+            self._users -= 1
+            if self._users == 0 and self._limiter is not None:
+                self._limiter.restore_original_limits()
+                self._limiter = None
+
+
+_BLAS_LIMIT = _BlasLimit()
+
+
+def _eigh(work: NDArray[np.float64], large: bool) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """Eigenvalues (ascending) and eigenvectors of the symmetric matrix whose lower triangle is ``work``.
+
+    ``large``: LAPACK syevr with O(n) workspace, destroying ``work``; else numpy's eigh.
+    """
+    if large:
+        return scipy.linalg.eigh(work, lower=True, overwrite_a=True, check_finite=False, driver="evr")
+    return np.linalg.eigh(work, UPLO="L")
+
+
+class _PendingDecomposition:
+    """An eigendecomposition of a snapshot of C, running in a thread or already done (restored state)."""
+
+    def __init__(self) -> None:
+        self.eigenvalues: NDArray[np.float64] | None = None  # None with no error: the decomposition failed
+        self.vectors: NDArray[np.float64] | None = None
+        self.error: BaseException | None = None
+        self.thread: threading.Thread | None = None
+        self.limited = False
+
+    @classmethod
+    def start(cls, work: NDArray[np.float64], large: bool) -> _PendingDecomposition:
+        pending = cls()
+        _BLAS_LIMIT.acquire()  # before the thread exists: thread counts only change while none runs
+        pending.limited = True
+        pending.thread = threading.Thread(target=pending._run, args=(work, large), name="sb3-es-cma-eigh")
+        _RUNNING.add(pending.thread)
+        pending.thread.start()
+        return pending
+
+    @classmethod
+    def done(cls, eigenvalues: NDArray[np.float64] | None, vectors: NDArray[np.float64] | None) -> _PendingDecomposition:
+        pending = cls()
+        _BLAS_LIMIT.acquire()
+        pending.limited = True
+        pending.eigenvalues, pending.vectors = eigenvalues, vectors
+        return pending
+
+    def _run(self, work: NDArray[np.float64], large: bool) -> None:
+        try:
+            self.eigenvalues, self.vectors = _eigh(work, large)
+        except (np.linalg.LinAlgError, ValueError):
+            pass  # eigenvalues stay None: C is broken
+        except BaseException as error:  # e.g. MemoryError: re-raised in the caller's thread
+            self.error = error
+
+    def join(self) -> None:
+        """Wait for the thread (no-op once done)."""
+        if self.thread is not None:
+            self.thread.join()
+            self.thread = None
+        if self.error is not None:
+            error, self.error = self.error, None
+            raise error
+
+    def release(self) -> None:
+        """Wait for the thread and give the BLAS thread limit back (the result is no longer needed)."""
+        try:
+            self.join()
+        finally:
+            if self.limited:
+                self.limited = False
+                _BLAS_LIMIT.release()
 
 
 class CMAStrategy(CovarianceAdaptation):
-    """CMA-ES with full covariance matrix adaptation (see :class:`EvolutionStrategy` for arguments)."""
+    """CMA-ES with full covariance matrix adaptation (see :class:`EvolutionStrategy` for arguments).
+
+    From ``n >= BACKGROUND_MIN_N`` the eigendecomposition runs in a background thread (see the module
+    docstring); :meth:`close` waits for it.
+    """
 
     C: NDArray[np.float64]
     B: NDArray[np.float64]
     D: NDArray[np.float64]
+    _pending: _PendingDecomposition | None = None
 
     def _init_shape(self) -> None:
         super()._init_shape()
         # tutorial Appendix B.2: lazy update of B and D (rounded up: pycma also updates once more
         # than 1 / (10 n (c_1 + c_mu)) generations have passed)
         self.eigen_interval = max(1, math.ceil(1 / (10 * self.n * (self.c_1 + self.c_mu))))
+        self._background = self.n >= BACKGROUND_MIN_N
 
     def _reset_covariance(self) -> None:
+        self._discard_pending()
         n = self.n
         self.C = np.asfortranarray(np.eye(n))  # above SMALL_N only the lower triangle is maintained
         self.B = np.asfortranarray(np.eye(n))
         self.D = np.ones(n)
-        self._eigen_generation = self._generation
+        self._eigen_generation = self._generation  # generation of the C that B, D (or the pending one) come from
         self._broken = False
         self._eigen_condition = 1.0
 
@@ -54,6 +184,56 @@ class CMAStrategy(CovarianceAdaptation):
         """The full symmetric covariance matrix C (a new array)."""
         lower = np.tril(self.C)
         return lower + np.tril(lower, -1).T
+
+    @property
+    def decomposition_pending(self) -> bool:
+        """Whether a background eigendecomposition has been started and not adopted yet."""
+        return self._pending is not None
+
+    def close(self) -> None:
+        """Wait for a running background eigendecomposition (its result is kept and adopted as scheduled)."""
+        if self._pending is not None:
+            self._pending.join()
+
+    def __del__(self) -> None:
+        pending = self.__dict__.get("_pending")
+        if pending is not None:
+            pending.release()
+
+    def get_state(self) -> dict[str, Any]:
+        """As :meth:`EvolutionStrategy.get_state`; waits for a running decomposition and includes its result."""
+        pending = self._pending
+        if pending is not None:
+            pending.join()
+        self.__dict__.pop("_pending", None)  # a thread handle is no state
+        try:
+            state = super().get_state()
+        finally:
+            if pending is not None:
+                self._pending = pending
+        if pending is not None:
+            eigenvalues, vectors = pending.eigenvalues, pending.vectors
+            failed = eigenvalues is None or vectors is None
+            state["_pending_eigenvalues"] = np.full(self.n, np.nan) if eigenvalues is None or failed else eigenvalues.copy()
+            state["_pending_vectors"] = np.zeros((0, 0)) if vectors is None or failed else vectors.copy()
+        return state
+
+    def set_state(self, state: dict[str, Any]) -> None:
+        """As :meth:`EvolutionStrategy.set_state`; a pending decomposition is adopted at the same generation."""
+        state = dict(state)
+        eigenvalues = state.pop("_pending_eigenvalues", None)
+        vectors = state.pop("_pending_vectors", None)
+        super().set_state(state)  # checks the class and n before anything is changed
+        self._discard_pending()
+        if eigenvalues is not None and vectors is not None:
+            eigenvalues, vectors = np.array(eigenvalues, dtype=np.float64), np.array(vectors, dtype=np.float64, order="F")
+            failed = vectors.size == 0 or not np.all(np.isfinite(eigenvalues))
+            self._pending = _PendingDecomposition.done(None if failed else eigenvalues, None if failed else vectors)
+
+    def _discard_pending(self) -> None:
+        pending, self._pending = self.__dict__.get("_pending"), None
+        if pending is not None:
+            pending.release()
 
     def _sample(self, z: NDArray[np.float64]) -> NDArray[np.float64]:
         return (z * self.D) @ self.B.T  # y = B D z, tutorial eq. (39)
@@ -72,25 +252,58 @@ class CMAStrategy(CovarianceAdaptation):
             # lower(C) <- the same, as one in-place syrk on the Fortran array: no n x n temporary
             self.C = blas.dsyrk(1.0, np.asfortranarray(a), beta=decay, c=self.C, trans=1, lower=1, overwrite_c=1)
         if self._generation + 1 - self._eigen_generation >= self.eigen_interval:
-            self._decompose()
+            if self._background:
+                self._adopt_and_restart()
+            else:
+                self._decompose()
 
     def _decompose(self) -> None:
-        """B, D from C = B D^2 B^T (lower triangle of C); flags C broken if that fails."""
+        """B, D from C = B D^2 B^T (lower triangle of C), now; flags C broken if that fails."""
+        self._discard_pending()
         self._eigen_generation = self._generation + 1
         if not np.all(np.isfinite(np.diag(self.C))):
             self._broken = True
             return
         try:
             if self.n <= SMALL_N:
-                eigenvalues, vectors = np.linalg.eigh(self.C, UPLO="L")
+                eigenvalues, vectors = _eigh(self.C, large=False)
             else:
                 work = self.B  # syevr destroys its input: reuse the old B's buffer for the copy
                 work[...] = self.C
-                eigenvalues, vectors = scipy.linalg.eigh(work, lower=True, overwrite_a=True, check_finite=False, driver="evr")
+                eigenvalues, vectors = _eigh(work, large=True)
                 del work
         except (np.linalg.LinAlgError, ValueError):
             self._broken = True
             return
+        self._set_decomposition(eigenvalues, vectors)
+
+    def _adopt_and_restart(self) -> None:
+        """Background mode, every I generations: adopt the decomposition started I generations ago
+        (waiting for it if needed), then start one of the current C."""
+        pending, self._pending = self._pending, None
+        old_b = None
+        if pending is not None:
+            try:
+                pending.join()
+            finally:
+                pending.release()
+            if pending.eigenvalues is None or pending.vectors is None:
+                self._broken = True
+            else:
+                old_b = self.B
+                self._set_decomposition(pending.eigenvalues, pending.vectors)
+        self._eigen_generation = self._generation + 1
+        if not np.all(np.isfinite(np.diag(self.C))):
+            self._broken = True
+            return
+        if old_b is not None and old_b.shape == self.C.shape and old_b.flags.f_contiguous:
+            work = old_b  # the old B is no longer used: its buffer takes the snapshot
+            work[...] = self.C
+        else:
+            work = np.array(self.C, order="F")
+        self._pending = _PendingDecomposition.start(work, large=self.n > SMALL_N)
+
+    def _set_decomposition(self, eigenvalues: NDArray[np.float64], vectors: NDArray[np.float64]) -> None:
         self._broken = not (np.all(np.isfinite(eigenvalues)) and eigenvalues[0] > 0)
         self.B = vectors if vectors.flags.f_contiguous else np.asfortranarray(vectors)
         self.D = np.sqrt(np.maximum(eigenvalues, 0.0))

@@ -1,0 +1,206 @@
+"""Full CMA-ES with the eigendecomposition in a background thread (forced on at small n here).
+
+What must hold: the decomposition of the C of generation g is adopted at generation g + I whatever
+the thread's timing, save/load and pickling while one is pending resume exactly, and no thread or
+BLAS thread limit outlives the strategy.
+"""
+
+import gc
+import multiprocessing as mp
+import pickle
+import threading
+import time
+import warnings
+
+import numpy as np
+import pytest
+from threadpoolctl import threadpool_info
+
+import sb3_es.strategies.cma as cma_module
+from sb3_es.strategies import CMAStrategy
+
+N, LAMBDA = 200, 8  # eigen_interval 5
+
+
+def sphere(x):
+    return np.sum(x**2, axis=1)
+
+
+def step(es):
+    x = es.ask()
+    es.tell(x, sphere(x - 1))
+    return x
+
+
+def eigh_threads():
+    return [t for t in threading.enumerate() if t.name == "sb3-es-cma-eigh"]
+
+
+def blas_threads():
+    return sorted(info["num_threads"] for info in threadpool_info() if info["user_api"] == "blas")
+
+
+@pytest.fixture
+def background(monkeypatch):
+    monkeypatch.setattr(cma_module, "BACKGROUND_MIN_N", 1)
+    yield
+    gc.collect()
+    assert not eigh_threads()
+
+
+def slow_down(monkeypatch):
+    """The background eigendecomposition takes 0.2 s longer: adoption must wait for it, not skip it."""
+    eigh = cma_module._eigh
+
+    def slow(work, large):
+        if threading.current_thread() is not threading.main_thread():
+            time.sleep(0.2)
+        return eigh(work, large)
+
+    monkeypatch.setattr(cma_module, "_eigh", slow)
+
+
+@pytest.fixture
+def slow_thread(monkeypatch):
+    slow_down(monkeypatch)
+
+
+def trajectory(es, generations):
+    b_changes, asks, b = [], [], es.B.copy()
+    for _ in range(generations):
+        asks.append(step(es))
+        if not np.array_equal(es.B, b):
+            b_changes.append(es.generation)
+            b = es.B.copy()
+    return asks, b_changes
+
+
+def test_decomposition_is_adopted_one_interval_after_its_snapshot(background):
+    es = CMAStrategy(N, 0.5, population_size=LAMBDA, seed=0)
+    interval = es.eigen_interval
+    assert es._background and interval == 5
+    for _ in range(interval):
+        step(es)
+    snapshot = es.covariance  # C after generation I: the first decomposition is of this matrix
+    assert es.decomposition_pending
+    np.testing.assert_array_equal(es.B, np.eye(N))  # still the old B until generation 2 I
+    _, changes = trajectory(es, 2 * interval)
+    assert changes == [2 * interval, 3 * interval]
+    # B, D adopted at 3 I decompose the C of generation 2 I; check the first one on a fresh run
+    es2 = CMAStrategy(N, 0.5, population_size=LAMBDA, seed=0)
+    for _ in range(2 * interval):
+        step(es2)
+    np.testing.assert_allclose(es2.B @ np.diag(es2.D**2) @ es2.B.T, snapshot, rtol=1e-10, atol=1e-14)
+    es.close()
+    es2.close()
+
+
+def test_switch_generation_does_not_depend_on_thread_timing(background, monkeypatch):
+    fast = CMAStrategy(N, 0.5, population_size=LAMBDA, seed=3)
+    expected, changes = trajectory(fast, 4 * fast.eigen_interval)
+    fast.close()
+    slow_down(monkeypatch)
+    slow = CMAStrategy(N, 0.5, population_size=LAMBDA, seed=3)
+    got, slow_changes = trajectory(slow, 4 * slow.eigen_interval)
+    assert slow_changes == changes
+    for a, b in zip(got, expected, strict=True):
+        np.testing.assert_array_equal(a, b)
+    slow.close()
+
+
+@pytest.mark.parametrize("how", ["state", "pickle"])
+def test_save_load_while_pending_resumes_exactly(background, slow_thread, how):
+    reference = CMAStrategy(N, 0.5, population_size=LAMBDA, seed=7)
+    interval = reference.eigen_interval
+    for _ in range(interval + 2):  # a decomposition started at I is pending (and its thread still running)
+        step(reference)
+    assert reference.decomposition_pending and eigh_threads()
+    if how == "state":
+        state = reference.get_state()
+        assert "_pending_eigenvalues" in state and "_pending" not in state
+        resumed = CMAStrategy(N, 1.0, population_size=LAMBDA, seed=99)
+        resumed.set_state(state)
+    else:
+        resumed = pickle.loads(pickle.dumps(reference))
+    assert resumed.decomposition_pending
+    expected, expected_changes = trajectory(reference, 3 * interval)
+    got, changes = trajectory(resumed, 3 * interval)
+    assert changes == expected_changes == [2 * interval, 3 * interval, 4 * interval]
+    for a, b in zip(got, expected, strict=True):
+        np.testing.assert_array_equal(a, b)
+    np.testing.assert_array_equal(resumed.C, reference.C)
+    np.testing.assert_array_equal(resumed.B, reference.B)
+    assert resumed.sigma == reference.sigma
+    reference.close()
+    resumed.close()
+
+
+def test_no_thread_or_blas_limit_outlives_the_strategy(background, slow_thread):
+    before = blas_threads()
+    es = CMAStrategy(N, 0.5, population_size=LAMBDA, seed=0)
+    for _ in range(es.eigen_interval):
+        step(es)
+    assert eigh_threads() and blas_threads() == [1] * len(before)  # one BLAS thread while pending
+    es.close()
+    assert not eigh_threads() and es.decomposition_pending  # joined, result kept for its generation
+    for _ in range(es.eigen_interval):
+        step(es)  # adopts it and starts the next one
+    assert eigh_threads()
+    del es
+    gc.collect()
+    assert not eigh_threads()
+    assert blas_threads() == before
+
+
+def test_degeneracy_reset_drops_the_pending_decomposition(background, slow_thread):
+    before = blas_threads()
+    es = CMAStrategy(N, 0.5, population_size=LAMBDA, seed=0)
+    for _ in range(es.eigen_interval):
+        step(es)
+    assert es.decomposition_pending
+    es.C[3, 3] = np.inf
+    with pytest.warns(RuntimeWarning, match="degenerate"):
+        step(es)
+    assert es.n_resets == 1 and not es.decomposition_pending and not eigh_threads()
+    assert blas_threads() == before
+    np.testing.assert_array_equal(es.covariance, np.eye(N))
+
+
+def _continue_in_child(es, generations, conn):
+    conn.send([step(es) for _ in range(generations)])
+    conn.close()
+
+
+def test_fork_while_a_decomposition_runs(background, slow_thread):
+    es = CMAStrategy(N, 0.5, population_size=LAMBDA, seed=5)
+    for _ in range(es.eigen_interval + 1):
+        step(es)
+    assert eigh_threads()
+    ctx = mp.get_context("fork")
+    parent_end, child_end = ctx.Pipe(duplex=False)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", DeprecationWarning)  # "fork() with threads": the thread is joined first
+        child = ctx.Process(target=_continue_in_child, args=(es, 2 * es.eigen_interval, child_end))
+        child.start()
+    child_end.close()
+    got = parent_end.recv()
+    child.join(timeout=30)
+    assert child.exitcode == 0
+    for a, b in zip(got, [step(es) for _ in range(2 * es.eigen_interval)], strict=True):
+        np.testing.assert_array_equal(a, b)
+    es.close()
+
+
+def test_large_n_background_path(monkeypatch, background):
+    """LAPACK syevr on the lower triangle in the thread, the old B's buffer reused for the snapshot."""
+    monkeypatch.setattr(cma_module, "SMALL_N", 0)
+    es = CMAStrategy(N, 0.5, population_size=LAMBDA, seed=1)
+    interval = es.eigen_interval
+    for _ in range(interval):
+        step(es)
+    snapshot = es.covariance
+    for _ in range(interval):
+        step(es)
+    assert es.B.flags.f_contiguous and np.all(np.triu(es.C, 1) == 0)
+    np.testing.assert_allclose(es.B @ np.diag(es.D**2) @ es.B.T, snapshot, rtol=1e-10, atol=1e-14)
+    es.close()
