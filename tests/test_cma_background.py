@@ -204,3 +204,32 @@ def test_large_n_background_path(monkeypatch, background):
     assert es.B.flags.f_contiguous and np.all(np.triu(es.C, 1) == 0)
     np.testing.assert_allclose(es.B @ np.diag(es.D**2) @ es.B.T, snapshot, rtol=1e-10, atol=1e-14)
     es.close()
+
+
+def test_cmaes_model_save_load_while_pending_resumes_exactly(background, tmp_path):
+    """CMAES.learn(N), save (a decomposition pending), load, learn(M) == learn(N), learn(M)."""
+    from stable_baselines3.common.env_util import make_vec_env
+
+    from sb3_es import CMAES
+
+    def model():
+        return CMAES("LinearPolicy", make_vec_env("Pendulum-v1", n_envs=2), population_size=5, seed=3)
+
+    reference = model()
+    reference.learn(3000)
+    reference.learn(3000, reset_num_timesteps=False)
+
+    first = model()
+    first.learn(3000)
+    assert first.strategy._background and first.strategy.decomposition_pending
+    first.save(tmp_path / "model.zip")
+    resumed = CMAES.load(tmp_path / "model.zip", env=make_vec_env("Pendulum-v1", n_envs=2))
+    assert resumed.strategy.decomposition_pending
+    resumed.learn(3000, reset_num_timesteps=False)
+
+    assert resumed.num_timesteps == reference.num_timesteps
+    np.testing.assert_array_equal(resumed.strategy.mean, reference.strategy.mean)
+    np.testing.assert_array_equal(resumed.strategy.B, reference.strategy.B)
+    assert resumed.strategy.sigma == reference.strategy.sigma
+    for m in (reference, first, resumed):
+        m.strategy.close()
