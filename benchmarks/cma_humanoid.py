@@ -36,6 +36,32 @@ ENV_ID = "Humanoid-v4"
 HYPERPARAMS = pathlib.Path(__file__).resolve().parent.parent / "hyperparams" / "cma_es.yml"
 
 
+#: seconds: each background decomposition's own duration, and the caller's waits for one
+TIMES: dict[str, list[float]] = {"decomposition": [], "wait": []}
+
+
+def instrument_background_decomposition() -> None:
+    """Record how long every background eigendecomposition takes and how long the caller waits for one."""
+    pending_class = cma_module._PendingDecomposition
+    run, join = pending_class._run, pending_class.join
+
+    def timed_run(self, work, large):
+        start = time.perf_counter()
+        try:
+            run(self, work, large)
+        finally:
+            TIMES["decomposition"].append(time.perf_counter() - start)
+
+    def timed_join(self):
+        start = time.perf_counter()
+        try:
+            join(self)
+        finally:
+            TIMES["wait"].append(time.perf_counter() - start)
+
+    pending_class._run, pending_class.join = timed_run, timed_join
+
+
 def settings() -> dict:
     with open(HYPERPARAMS) as f:
         config = dict(yaml.safe_load(f)[ENV_ID])
@@ -88,22 +114,24 @@ class Variant:
         self.steps = 0
         self.seconds = 0.0
 
-    def run(self, generations: int) -> tuple[int, float, float]:
-        """Train ``generations`` generations; returns (steps, wall seconds, strategy seconds) of this chunk."""
+    def run(self, generations: int) -> tuple[int, float, float, float]:
+        """Train ``generations`` generations; returns (steps, wall seconds, strategy seconds, seconds of the
+        final wait for a running decomposition) of this chunk."""
         model, strategy = self.model, self.model.strategy
         steps0, strategy0, start = model.num_timesteps, self.strategy_seconds, time.perf_counter()
         target = strategy.generation + generations
         while strategy.generation < target:
             model.learn(1, reset_num_timesteps=False)  # one generation per call
+        close_start = time.perf_counter()
         if hasattr(strategy, "close"):
-            close_start = time.perf_counter()
             strategy.close()  # no decomposition keeps running into another variant's time
-            self.strategy_seconds += time.perf_counter() - close_start
+        closing = time.perf_counter() - close_start
+        self.strategy_seconds += closing
         seconds = time.perf_counter() - start
         steps = model.num_timesteps - steps0
         self.steps += steps
         self.seconds += seconds
-        return steps, seconds, self.strategy_seconds - strategy0
+        return steps, seconds, self.strategy_seconds - strategy0, closing
 
 
 def main() -> None:
@@ -113,19 +141,32 @@ def main() -> None:
     parser.add_argument("--variants", nargs="+", default=["cma", "sep", "cma_sync"], choices=["cma", "sep", "cma_sync"])
     parser.add_argument("--seed", type=int, default=0)
     args = parser.parse_args()
+    instrument_background_decomposition()
     variants = [Variant(name, args.seed) for name in args.variants]
     cma = next((v for v in variants if v.name != "sep"), None)
     interval = cma.model.strategy.eigen_interval if cma is not None else 10
     generations = args.generations or 2 * interval
+    # the first round is one generation shorter: every round then ends one generation before a
+    # background decomposition is adopted, so the final wait is the one the next generation would
+    # have had anyway (ending right after an adoption would expose a whole decomposition)
+    lengths = [generations - 1 if r == 0 and generations % interval == 0 else generations for r in range(args.rounds)]
     n = variants[0].model.policy.n_params
     print(f"{ENV_ID}: n = {n}, settings {settings()}, eigendecomposition every {interval} generations")
-    print(f"{generations} generations per variant and round, {args.rounds} rounds, order {args.variants}", flush=True)
-    for r in range(args.rounds):
+    print(f"generations per variant and round {lengths}, order {args.variants}", flush=True)
+    for r, length in enumerate(lengths):
         for v in variants:
-            steps, seconds, in_strategy = v.run(generations)
+            decompositions, waits = len(TIMES["decomposition"]), len(TIMES["wait"])
+            steps, seconds, in_strategy, closing = v.run(length)
+            background = ""
+            if v.name == "cma":
+                done, waited = TIMES["decomposition"][decompositions:], TIMES["wait"][waits:]
+                background = (
+                    f"; background decompositions finished {len(done)}, {sum(done) / max(1, len(done)):.0f} s each, "
+                    f"waited {sum(waited):.1f} s ({closing:.1f} s at the end of the round)"
+                )
             print(
                 f"round {r} {v.name:<9} {steps:>7} steps {seconds:>7.1f} s {steps / seconds:>7.0f} steps/s "
-                f"(strategy {in_strategy:.1f} s, {in_strategy / generations:.2f} s/generation)",
+                f"(strategy {in_strategy:.1f} s, {in_strategy / length:.2f} s/generation{background})",
                 flush=True,
             )
     print("total:")
