@@ -233,3 +233,23 @@ def test_cmaes_model_save_load_while_pending_resumes_exactly(background, tmp_pat
     assert resumed.strategy.sigma == reference.strategy.sigma
     for m in (reference, first, resumed):
         m.strategy.close()
+
+
+def test_caller_keeps_running_python_while_the_decomposition_runs(background):
+    """The thread's LAPACK call releases the GIL (scipy's wrappers do not: the evaluation would stop)."""
+    es = CMAStrategy(1500, 0.5, population_size=LAMBDA, seed=0)
+    es.eigen_interval = 1
+    start = time.perf_counter()
+    step(es)  # starts the decomposition
+    pending = es._pending
+    assert pending is not None
+    ticks = [start]
+    while pending.thread is not None and pending.thread.is_alive():
+        for _ in range(1000):
+            pass
+        ticks.append(time.perf_counter())
+    ticks.append(time.perf_counter())
+    total, longest_stall = ticks[-1] - start, float(np.max(np.diff(ticks)))
+    # with the GIL held by the thread, the loop would stall once for the whole decomposition
+    assert longest_stall < 0.5 * total, f"stalled {longest_stall:.2f} s of {total:.2f} s"
+    es.close()

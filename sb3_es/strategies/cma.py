@@ -12,16 +12,18 @@ syrk, and the eigendecomposition (LAPACK syevr, O(n) workspace) works on a copy 
 buffer: peak memory is three n x n float64 matrices (C, the work copy, the new B).
 
 From ``BACKGROUND_MIN_N`` on, the decomposition of the C of generation g runs in a background
-thread (LAPACK releases the GIL) while the next generations are evaluated, and is adopted at
-generation g + I, waiting for the thread if it is not done: the switch happens at a generation fixed
-by the algorithm, never by thread timing, and the next decomposition starts at the same generation.
-B, D then lag C by I to 2 I - 1 generations instead of 0 to I - 1. ``get_state`` waits for a running
-decomposition and stores its result, so a restored strategy adopts it at the same generation; the
-state is one n x n matrix larger while a decomposition is pending (that is, almost always), and so is
-the peak memory (four n x n matrices). While a decomposition is pending, BLAS is limited to one
-thread in this process (threadpoolctl), so that the eigendecomposition and the caller each have a
-core and every BLAS call runs with a thread count that the strategy state determines (OpenBLAS's
-products differ in the last bits between thread counts). A fork waits for running decompositions.
+thread while the next generations are evaluated (numpy's eigh, LAPACK syevd, which releases the
+GIL; scipy's LAPACK wrappers hold it for the whole call), and is adopted at generation g + I,
+waiting for the thread if it is not done: the switch happens at a generation fixed by the
+algorithm, never by thread timing, and the next decomposition starts at the same generation.
+B, D then lag C by I to 2 I - 1 generations instead of 0 to I - 1. ``get_state`` waits for a
+running decomposition and stores its result, so a restored strategy adopts it at the same
+generation; the state is one n x n matrix larger while a decomposition is pending (that is, almost
+always). Peak memory: C, B, the snapshot, and syevd's copy, workspace (2 n^2) and eigenvectors:
+seven n x n. While a decomposition is pending, BLAS is limited to one thread in this process
+(threadpoolctl), so that the eigendecomposition and the caller each have a core and every BLAS
+call runs with a thread count that the strategy state determines (OpenBLAS's products differ in
+the last bits between thread counts). A fork waits for running decompositions.
 """
 
 from __future__ import annotations
@@ -106,11 +108,11 @@ class _PendingDecomposition:
         self.limited = False
 
     @classmethod
-    def start(cls, work: NDArray[np.float64], large: bool) -> _PendingDecomposition:
+    def start(cls, work: NDArray[np.float64]) -> _PendingDecomposition:
         pending = cls()
         _BLAS_LIMIT.acquire()  # before the thread exists: thread counts only change while none runs
         pending.limited = True
-        pending.thread = threading.Thread(target=pending._run, args=(work, large), name="sb3-es-cma-eigh")
+        pending.thread = threading.Thread(target=pending._run, args=(work,), name="sb3-es-cma-eigh")
         _RUNNING.add(pending.thread)
         pending.thread.start()
         return pending
@@ -123,9 +125,13 @@ class _PendingDecomposition:
         pending.eigenvalues, pending.vectors = eigenvalues, vectors
         return pending
 
-    def _run(self, work: NDArray[np.float64], large: bool) -> None:
+    def _run(self, work: NDArray[np.float64]) -> None:
         try:
-            self.eigenvalues, self.vectors = _eigh(work, large)
+            # numpy's eigh (syevd), not scipy's: scipy's LAPACK wrappers hold the GIL for the whole call,
+            # which would stop the caller's evaluation for as long as the decomposition runs
+            eigenvalues, vectors = _eigh(work, large=False)
+            del work
+            self.eigenvalues, self.vectors = eigenvalues, np.asfortranarray(vectors)
         except (np.linalg.LinAlgError, ValueError):
             pass  # eigenvalues stay None: C is broken
         except BaseException as error:  # e.g. MemoryError: re-raised in the caller's thread
@@ -301,7 +307,7 @@ class CMAStrategy(CovarianceAdaptation):
             work[...] = self.C
         else:
             work = np.array(self.C, order="F")
-        self._pending = _PendingDecomposition.start(work, large=self.n > SMALL_N)
+        self._pending = _PendingDecomposition.start(work)
 
     def _set_decomposition(self, eigenvalues: NDArray[np.float64], vectors: NDArray[np.float64]) -> None:
         self._broken = not (np.all(np.isfinite(eigenvalues)) and eigenvalues[0] > 0)
