@@ -70,9 +70,16 @@ def time_cmaes(n, lam, generations, sep=False):
 
 
 def full_cma_6392_child(lam: int) -> None:
-    """Runs in a subprocess: amortized ms/generation of full CMA at n = 6392 and its peak memory."""
+    """Runs in a subprocess: amortized ms/generation of full CMA at n = 6392 and its peak memory.
+
+    The decomposition is computed in ``tell`` (the background thread switched off): with no evaluation
+    to overlap, the background path's ask + tell time would only show the waits for the thread;
+    benchmarks/cma_humanoid.py measures it in training.
+    """
+    import sb3_es.strategies.cma as cma_module
     from sb3_es.strategies import CMAStrategy
 
+    cma_module.BACKGROUND_MIN_N = 10**9
     n = 6392
     tracemalloc.start()
     es = CMAStrategy(n, 0.01, population_size=lam, seed=0)
