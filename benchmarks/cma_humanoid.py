@@ -45,10 +45,10 @@ def instrument_background_decomposition() -> None:
     pending_class = cma_module._PendingDecomposition
     run, join = pending_class._run, pending_class.join
 
-    def timed_run(self, work, large):
+    def timed_run(self, *args):
         start = time.perf_counter()
         try:
-            run(self, work, large)
+            run(self, *args)
         finally:
             TIMES["decomposition"].append(time.perf_counter() - start)
 
