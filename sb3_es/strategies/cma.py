@@ -204,7 +204,10 @@ class CMAStrategy(CovarianceAdaptation):
     def __del__(self) -> None:
         pending = self.__dict__.get("_pending")
         if pending is not None:
-            pending.release()
+            try:
+                pending.release()
+            except Exception:  # the error of a decomposition that nobody asks for any more
+                pass
 
     def get_state(self) -> dict[str, Any]:
         """As :meth:`EvolutionStrategy.get_state`; waits for a running decomposition and includes its result."""
