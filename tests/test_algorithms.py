@@ -3,6 +3,7 @@
 import csv
 import glob
 import math
+import os
 import warnings
 
 import gymnasium as gym
@@ -19,7 +20,8 @@ from stable_baselines3.common.callbacks import (
 from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.evaluation import evaluate_policy
 from stable_baselines3.common.logger import configure
-from stable_baselines3.common.vec_env import VecNormalize
+from stable_baselines3.common.running_mean_std import RunningMeanStd
+from stable_baselines3.common.vec_env import SubprocVecEnv, VecNormalize
 
 from sb3_es import CMAES, CSAES, SepCMAES
 from sb3_es.common.evaluation import RolloutResult, evaluate_candidates
@@ -335,5 +337,77 @@ def test_load_with_mismatched_env(tmp_path):
     CSAES("LinearPolicy", "CartPole-v1", population_size=4).save(tmp_path / "m")
     with pytest.raises(ValueError, match=r"spaces do not match"):
         CSAES.load(tmp_path / "m", env=gym.make("Acrobot-v1"))
-    with pytest.raises(ValueError, match="state is of strategy"):
+    with pytest.raises(ValueError, match=r"saved by CSAES, not CMAES: load it with CSAES\.load\(\)"):
         CMAES.load(tmp_path / "m")
+
+
+# ---------------------------------------------------------------------------------------------- SB3 logging contract
+class _SuccessIfLong(gym.Wrapper):
+    """Adds info["is_success"] = (episode length > 20) at the end of every episode."""
+
+    def reset(self, **kwargs):
+        self._t = 0
+        return self.env.reset(**kwargs)
+
+    def step(self, action):
+        obs, reward, terminated, truncated, info = self.env.step(action)
+        self._t += 1
+        if terminated or truncated:
+            info["is_success"] = self._t > 20
+        return obs, reward, terminated, truncated, info
+
+
+def _progress(path):
+    with open(path / "progress.csv") as f:
+        return list(csv.DictReader(f))
+
+
+def test_success_rate_is_logged_from_is_success(tmp_path):
+    env = make_vec_env("CartPole-v1", n_envs=2, wrapper_class=_SuccessIfLong)
+    model = CSAES("LinearPolicy", env, population_size=4, sigma0=0.5, seed=0, stats_window_size=10_000)
+    model.set_logger(configure(str(tmp_path), ["csv"]))
+    model.learn(1500, log_interval=1)
+    expected = [ep["l"] > 20 for ep in model.ep_info_buffer]
+    assert list(model.ep_success_buffer) == expected and 0 < sum(expected) < len(expected)
+    assert float(_progress(tmp_path)[-1]["rollout/success_rate"]) == pytest.approx(np.mean(expected))
+
+
+@pytest.mark.parametrize("algo", ALGOS)
+def test_default_tensorboard_run_name_is_the_class_name(algo, tmp_path):
+    model = algo("LinearPolicy", "CartPole-v1", population_size=4, seed=0, tensorboard_log=str(tmp_path))
+    model.learn(1)
+    model.learn(1)
+    assert sorted(os.listdir(tmp_path)) == [f"{algo.__name__}_1", f"{algo.__name__}_2"]
+
+
+@pytest.mark.parametrize("subproc", [False, True])
+def test_logged_returns_are_the_monitors_and_fitness_is_the_wrapped_reward(subproc, tmp_path):
+    """A reward wrapper outside Monitor (make_vec_env's wrapper_class): logs show the Monitor's episode, as
+    PPO's; the ES still optimizes the reward it sees (half the return here). With a SubprocVecEnv the
+    idle slot's auto-reset episodes (population 5 on 2 slots) are not logged."""
+    vec = dict(vec_env_cls=SubprocVecEnv, vec_env_kwargs=dict(start_method="fork")) if subproc else {}
+    env = make_vec_env("CartPole-v1", n_envs=2, wrapper_class=gym.wrappers.TransformReward,
+                       wrapper_kwargs=dict(func=lambda r: 0.5 * r), **vec)  # fmt: skip
+    model = CSAES("LinearPolicy", env, population_size=5, seed=0, stats_window_size=10_000)
+    model.set_logger(configure(str(tmp_path), ["csv"]))
+    try:
+        model.learn(1000, log_interval=1)
+    finally:
+        env.close()  # SubprocVecEnv processes must not outlive the test
+    assert len(model.ep_info_buffer) == 5 * model.strategy.generation
+    assert all(ep["r"] == ep["l"] for ep in model.ep_info_buffer)
+    assert model.best_fitness == 0.5 * max(ep["l"] for ep in model.ep_info_buffer)
+    last = _progress(tmp_path)[-1]
+    assert float(last["rollout/ep_rew_mean"]) == float(last["rollout/ep_len_mean"])
+
+
+@pytest.mark.parametrize("n_envs", [1, 3])
+def test_vecnormalize_count_is_exactly_the_training_steps(n_envs):
+    env = VecNormalize(make_vec_env("Pendulum-v1", n_envs=n_envs), norm_obs=True, norm_reward=False)
+    model = CSAES("LinearPolicy", env, population_size=6, seed=0)
+    initial = RunningMeanStd().count  # RunningMeanStd starts at count epsilon = 1e-4
+    model.learn(1200)
+    assert model.num_timesteps == 1200
+    assert env.obs_rms.count == model.num_timesteps + initial
+    model.learn(1200)  # reset_num_timesteps=True: no reset observations either
+    assert env.obs_rms.count == 2400 + initial

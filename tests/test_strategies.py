@@ -302,3 +302,21 @@ def test_large_n_code_path(monkeypatch):
     assert es.C.flags.f_contiguous and es.B.flags.f_contiguous
     es._decompose()
     np.testing.assert_allclose(es.B @ np.diag(es.D**2) @ es.B.T, es.covariance, rtol=1e-7, atol=1e-20)
+
+
+@pytest.mark.parametrize("cls", ALL)
+def test_set_mean_and_rng_state_undo_an_ask(cls):
+    es = cls(N, 0.3, population_size=6, seed=0)
+    es.tell(es.ask(), np.arange(6.0))
+    state, old_mean = es.rng_state, es.mean
+    first = es.ask()
+    es.rng_state = state  # ask() changed nothing but the RNG
+    np.testing.assert_array_equal(es.ask(), first)
+    es.rng_state = state
+    es.set_mean(np.ones(N))  # same mutations around the new mean; sigma and C kept
+    np.testing.assert_array_equal(es.mean, np.ones(N))
+    np.testing.assert_allclose(es.ask(), first - old_mean + 1.0, rtol=0, atol=1e-12)
+    with pytest.raises(ValueError, match=r"mean must have shape \(10,\)"):
+        es.set_mean(np.ones(3))
+    with pytest.raises(ValueError, match="mean must be finite"):
+        es.set_mean(np.full(N, np.nan))

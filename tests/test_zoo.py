@@ -79,8 +79,9 @@ def test_enjoy_loads_and_plays(trained, algo):
 def test_continue_training_resumes_the_strategy(trained):
     source = trained / "logs" / "csa_es" / "CartPole-v1_1" / "CartPole-v1.zip"
     before = zoo.ZOO_ALGOS["csa_es"].load(source)
-    run(["-m", "rl_zoo3.train", "--algo", "csa_es", "--env", "CartPole-v1", "-n", "1000", "-i", str(source), "-f", "cont"],
-        cwd=trained)  # fmt: skip
+    # the strategy state belongs to the trained sigma0: the same -params as for training (else a clear ValueError)
+    run(["-m", "rl_zoo3.train", "--algo", "csa_es", "--env", "CartPole-v1", "-n", "1000", "-i", str(source), "-f", "cont",
+         "-params", "sigma0:0.2"], cwd=trained)  # fmt: skip
     after = zoo.ZOO_ALGOS["csa_es"].load(trained / "cont" / "csa_es" / "CartPole-v1_1" / "CartPole-v1.zip")
     assert after.strategy.generation > before.strategy.generation  # continued, not restarted at generation 0
     assert after.best_fitness >= before.best_fitness
@@ -419,5 +420,9 @@ def test_ars_baseline_runs_through_the_zoo(tmp_path):
 def test_workers_from_the_zoo_command_line(tmp_path):
     run(["-m", "rl_zoo3.train", "--algo", "csa_es", "--env", "CartPole-v1", "-n", "1000", "-params", "n_workers:2"],
         cwd=tmp_path)  # fmt: skip
-    model = zoo.ZOO_ALGOS["csa_es"].load(tmp_path / "logs" / "csa_es" / "CartPole-v1_1" / "CartPole-v1.zip")
-    assert model.n_workers == 2 and model.strategy.generation > 0
+    run_dir = tmp_path / "logs" / "csa_es" / "CartPole-v1_1"
+    config = dict(yaml.load((run_dir / "CartPole-v1" / "config.yml").read_text(), Loader=yaml.UnsafeLoader))
+    assert config["n_workers"] == 2
+    model = zoo.ZOO_ALGOS["csa_es"].load(run_dir / "CartPole-v1.zip")
+    assert model.strategy.generation > 0
+    assert model.n_workers == 1  # a runtime setting: not saved with the model (pass it to load again)

@@ -10,16 +10,15 @@ from __future__ import annotations
 
 import copy
 import io
-import json
 import math
-import numbers
 import os
 import pathlib
 import sys
 import time
 import warnings
-import zipfile
+from collections import deque
 from collections.abc import Callable, Iterable
+from dataclasses import dataclass
 from typing import Any, ClassVar, TypeVar
 
 import gymnasium as gym
@@ -29,20 +28,22 @@ from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.monitor import Monitor
 from stable_baselines3.common.running_mean_std import RunningMeanStd
-from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback
-from stable_baselines3.common.utils import safe_mean
+from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, TensorDict
+from stable_baselines3.common.utils import configure_logger, safe_mean
 
 from sb3_es.common.callback_steps import CallbackSteps
 from sb3_es.common.evaluation import RolloutResult, check_vec_env, evaluate_candidates, merge_obs_moments
+from sb3_es.common.hyperparameters import RUNTIME_SETTINGS, check_hyperparameters
+from sb3_es.common.serialization import STRATEGY_STATE_FILE, check_model_file, restore_strategy, save_model
 from sb3_es.common.vec_slots import ObsChain, slot_monitors
-from sb3_es.common.workers import WORKER_BACKENDS, WorkerSpec, make_env_factory, make_worker_pool
+from sb3_es.common.workers import WorkerSpec, make_env_factory, make_worker_pool
 from sb3_es.policies import LinearPolicy, MlpPolicy, check_spaces
-from sb3_es.strategies import EvolutionStrategy, RestartStrategy, check_restart_options, resolve_population_size
+from sb3_es.strategies import EvolutionStrategy, RestartStrategy, check_restart_options
 
 SelfBaseES = TypeVar("SelfBaseES", bound="BaseES")
 
-#: name of the zip member holding the strategy state next to SB3's own files
-STRATEGY_STATE_FILE = "es_state.npz"
+__all__ = ["STRATEGY_STATE_FILE", "BaseES"]
+
 #: sigma0 outside this range is accepted with a warning (float32 policy weights lose a smaller step; a
 #: larger one gives weights of 1e4 and more)
 SIGMA0_WARN_RANGE = (1e-6, 1e4)
@@ -50,6 +51,16 @@ SIGMA0_WARN_RANGE = (1e-6, 1e4)
 #: of 10**7 candidates is ten million episodes and as many weight vectors in memory)
 POPULATION_WARN_SIZE = 10_000
 N_EVAL_EPISODES_WARN = 1_000
+
+
+@dataclass
+class _GenerationStart:
+    """What a generation changes before ``tell``: restored when it is dropped, saved when a save happens inside it."""
+
+    generation: int
+    strategy_rng: dict[str, Any]
+    episode_rng: dict[str, Any]
+    num_timesteps: int
 
 
 class BaseES(BaseAlgorithm):
@@ -75,7 +86,9 @@ class BaseES(BaseAlgorithm):
         cluster at ``ray_address`` or ``$RAY_ADDRESS``, else a local one)
     :param env_factory: callable returning the gymnasium env each worker builds its slots from; by default
         the training env is rebuilt from its gymnasium spec (with the wrappers the spec recorded)
-    :param ray_address: address of an existing Ray cluster (overrides ``$RAY_ADDRESS``)
+    :param ray_address: address of an existing Ray cluster (overrides ``$RAY_ADDRESS``).
+        ``n_workers``, ``worker_backend``, ``env_factory`` and ``ray_address`` are runtime settings: ``save``
+        does not store them; pass them to ``load`` again
     :param restarts: None (one run, the paper's setting), ``"ipop"`` (restart with a doubled population
         when a run stagnates, Auger & Hansen 2005) or ``"bipop"`` (Hansen 2009), see
         :class:`~sb3_es.strategies.RestartStrategy`
@@ -113,21 +126,15 @@ class BaseES(BaseAlgorithm):
         _init_setup_model: bool = True,
     ) -> None:
         # check cheap hyperparameters before any environment is built
-        if isinstance(sigma0, bool) or not isinstance(sigma0, numbers.Real) or not (math.isfinite(sigma0) and sigma0 > 0):
-            raise ValueError(f"sigma0 must be a finite float > 0, got {sigma0!r}")
-        resolve_population_size(population_size, 1)
-        if isinstance(n_eval_episodes, bool) or not isinstance(n_eval_episodes, numbers.Integral) or n_eval_episodes < 1:
-            raise ValueError(f"n_eval_episodes must be an int >= 1, got {n_eval_episodes!r}")
-        if isinstance(alive_bonus_offset, bool) or not isinstance(alive_bonus_offset, numbers.Real):
-            raise TypeError(f"alive_bonus_offset must be a float, got {alive_bonus_offset!r}")
-        if not math.isfinite(alive_bonus_offset):
-            raise ValueError(f"alive_bonus_offset must be finite, got {alive_bonus_offset!r}")
-        if isinstance(n_workers, bool) or not isinstance(n_workers, numbers.Integral) or n_workers < 1:
-            raise ValueError(f"n_workers must be an int >= 1, got {n_workers!r}")
-        if worker_backend not in WORKER_BACKENDS:
-            raise ValueError(f"worker_backend must be one of {WORKER_BACKENDS}, got {worker_backend!r}")
-        if env_factory is not None and not callable(env_factory):
-            raise TypeError(f"env_factory must be a callable returning a gymnasium env, got {env_factory!r}")
+        check_hyperparameters(
+            sigma0=sigma0,
+            population_size=population_size,
+            n_eval_episodes=n_eval_episodes,
+            alive_bonus_offset=alive_bonus_offset,
+            n_workers=n_workers,
+            worker_backend=worker_backend,
+            env_factory=env_factory,
+        )
         if restart_kwargs is not None and not isinstance(restart_kwargs, dict):
             raise TypeError(f"restart_kwargs must be a dict or None, got {restart_kwargs!r}")
         if restarts is None:
@@ -168,6 +175,9 @@ class BaseES(BaseAlgorithm):
         #: at the start of its generation); None without observation normalization
         self.best_candidate_obs_rms: RunningMeanStd | None = None
         self._last_fitness: np.ndarray | None = None
+        self._generation_start: _GenerationStart | None = None
+        self._pending_episodes: list[dict[str, Any]] = []  # Monitor episodes of the running generation
+        self._pending_successes: list[Any] = []  # info["is_success"] at the episode ends of the running generation
         if _init_setup_model:
             self._setup_model()
 
@@ -223,7 +233,25 @@ class BaseES(BaseAlgorithm):
         return state
 
     def _excluded_save_params(self) -> list[str]:
-        return [*super()._excluded_save_params(), "strategy", "_worker_pool"]
+        private = ["strategy", "_worker_pool", "_generation_start", "_pending_episodes", "_pending_successes"]
+        return [*super()._excluded_save_params(), *private, *RUNTIME_SETTINGS]
+
+    def set_parameters(
+        self,
+        load_path_or_dict: str | TensorDict,
+        exact_match: bool = True,
+        device: th.device | str = "auto",
+    ) -> None:
+        """Load policy parameters as SB3 does (a zip or a dict from ``get_parameters``); the strategy's mean
+        moves to them, so training continues from them (a warm start) and ``save`` keeps them.
+
+        :param load_path_or_dict: path or file of a saved model, or a dict of state dicts (see SB3)
+        :param exact_match: require parameters for every module of the policy
+        :param device: device on which the code should run
+        """
+        super().set_parameters(load_path_or_dict, exact_match=exact_match, device=device)
+        if getattr(self, "strategy", None) is not None:
+            self.strategy.set_mean(self.policy.get_flat_parameters())
 
     # ------------------------------------------------------------------ training loop
     def learn(
@@ -231,32 +259,32 @@ class BaseES(BaseAlgorithm):
         total_timesteps: int,
         callback: MaybeCallback = None,
         log_interval: int = 10,
-        tb_log_name: str = "ES",
+        tb_log_name: str | None = None,
         reset_num_timesteps: bool = True,
         progress_bar: bool = False,
     ) -> SelfBaseES:
         """Run whole generations until ``total_timesteps`` environment steps have been taken.
 
+        A generation that does not finish (a callback stops training, an exception, KeyboardInterrupt)
+        is dropped entirely: the strategy, the episode seeds and ``num_timesteps`` are as before it.
+
         :param total_timesteps: environment steps to train for (the last generation is completed)
         :param callback: callback(s) called at every VecEnv step
         :param log_interval: dump the logs every ``log_interval`` generations
-        :param tb_log_name: name of the run for TensorBoard logging
+        :param tb_log_name: name of the run for TensorBoard logging (default: the class name, e.g. ``CSAES``)
         :param reset_num_timesteps: whether to reset the current timestep count
         :param progress_bar: display a progress bar using tqdm and rich
         :return: the trained model
         """
-        if self._last_obs is None:
-            # every generation resets its slots itself; skip SB3's unseeded reset (it would feed
-            # VecNormalize statistics that an uninterrupted run never sees and break exact resume)
-            self._last_obs = np.zeros((1,))  # type: ignore[assignment]
         total_timesteps, callback = self._setup_learn(
-            total_timesteps, callback, reset_num_timesteps, tb_log_name, progress_bar
-        )
+            total_timesteps, callback, reset_num_timesteps, type(self).__name__ if tb_log_name is None else tb_log_name,
+            progress_bar,
+        )  # fmt: skip
         callback.on_training_start(locals(), globals())
         assert self.env is not None, "You must set the environment before calling learn()"
         try:
             while self.num_timesteps < total_timesteps:
-                if not self._run_generation(callback):
+                if not self._run_whole_generation(callback):
                     break
                 self._update_current_progress_remaining(self.num_timesteps, total_timesteps)
                 if log_interval is not None and log_interval > 0 and self.strategy.generation % log_interval == 0:
@@ -265,6 +293,47 @@ class BaseES(BaseAlgorithm):
             self.close_workers()
         callback.on_training_end()
         return self
+
+    def _setup_learn(
+        self,
+        total_timesteps: int,
+        callback: MaybeCallback = None,
+        reset_num_timesteps: bool = True,
+        tb_log_name: str = "run",
+        progress_bar: bool = False,
+    ) -> tuple[int, BaseCallback]:
+        """SB3's ``_setup_learn`` without its ``env.reset()``: every task resets its slot with its own seed,
+        and an unseeded reset would feed VecNormalize ``n_envs`` observations no training step saw."""
+        self.start_time = time.time_ns()
+        if self.ep_info_buffer is None or reset_num_timesteps:
+            self.ep_info_buffer = deque(maxlen=self._stats_window_size)
+            self.ep_success_buffer = deque(maxlen=self._stats_window_size)
+        if reset_num_timesteps:
+            self.num_timesteps = 0
+            self._episode_num = 0
+        else:
+            total_timesteps += self.num_timesteps
+        self._total_timesteps = total_timesteps
+        self._num_timesteps_at_start = self.num_timesteps
+        if not self._custom_logger:
+            self._logger = configure_logger(self.verbose, self.tensorboard_log, tb_log_name, reset_num_timesteps)
+        return total_timesteps, self._init_callback(callback, progress_bar)
+
+    def _run_whole_generation(self, callback: BaseCallback) -> bool:
+        """``_run_generation``; a generation that ends without ``tell`` (stop, exception) is rolled back."""
+        start = self._generation_start = _GenerationStart(
+            self.strategy.generation, self.strategy.rng_state, self._episode_rng.bit_generator.state, self.num_timesteps
+        )
+        self._pending_episodes, self._pending_successes = [], []
+        try:
+            return self._run_generation(callback)
+        finally:
+            self._generation_start = None
+            if self.strategy.generation == start.generation:
+                self.strategy.rng_state = start.strategy_rng
+                self._episode_rng.bit_generator.state = start.episode_rng
+                self.num_timesteps = start.num_timesteps
+                self._pending_episodes, self._pending_successes = [], []
 
     def _run_generation(self, callback: BaseCallback) -> bool:
         """Ask, evaluate, tell. Returns False when a callback stopped training.
@@ -333,6 +402,20 @@ class BaseES(BaseAlgorithm):
         monitors = slot_monitors(base)
         steps.replay(result, monitors, add_episode=monitors is None and bool(base.env_is_wrapped(Monitor)[0]))
 
+    def _record_episode_ends(self, infos: list[dict[str, Any]], dones: np.ndarray) -> None:
+        """As SB3's ``_update_info_buffer``, kept until the generation is told: a Monitor's ``info["episode"]``
+        and ``info["is_success"]`` at episode ends."""
+        if not np.any(dones):  # a Monitor reports its episode at the episode's last step only
+            return
+        for slot in np.flatnonzero(dones):
+            info = infos[slot]
+            episode = info.get("episode")
+            if episode is not None:
+                self._pending_episodes.append(episode)
+            success = info.get("is_success")
+            if success is not None:
+                self._pending_successes.append(success)
+
     def _update_obs_statistics(self, result: RolloutResult) -> None:
         """Merge the generation's observation moments into the training VecNormalize (if it is training)."""
         vec_normalize = self.get_vec_normalize_env()
@@ -348,9 +431,15 @@ class BaseES(BaseAlgorithm):
             self.best_candidate = candidates[best].copy()
             self.best_candidate_obs_rms = _running_mean_std(obs_rms)
         self.policy.set_flat_parameters(self.strategy.mean)
-        now = time.time()
-        for ret, length in zip(result.returns.ravel(), result.lengths.ravel(), strict=True):
-            self.ep_info_buffer.append({"r": float(ret), "l": int(length), "t": now})  # type: ignore[union-attr]
+        # logged episodes: the Monitor's when there is one (what PPO logs), else the returns the ES saw
+        episodes = self._pending_episodes
+        if not episodes:
+            now = time.time()
+            pairs = zip(result.returns.ravel(), result.lengths.ravel(), strict=True)
+            episodes = [{"r": float(ret), "l": int(length), "t": now} for ret, length in pairs]
+        self.ep_info_buffer.extend(episodes)  # type: ignore[union-attr]
+        self.ep_success_buffer.extend(self._pending_successes)  # type: ignore[union-attr]
+        self._pending_episodes, self._pending_successes = [], []
         self._episode_num += result.returns.size
         self._last_fitness = fitness
 
@@ -362,6 +451,8 @@ class BaseES(BaseAlgorithm):
         if self.ep_info_buffer:
             self.logger.record("rollout/ep_rew_mean", safe_mean([ep["r"] for ep in self.ep_info_buffer]))
             self.logger.record("rollout/ep_len_mean", safe_mean([ep["l"] for ep in self.ep_info_buffer]))
+        if self.ep_success_buffer:
+            self.logger.record("rollout/success_rate", safe_mean(self.ep_success_buffer))
         fitness = self._last_fitness
         if fitness is not None:
             self.logger.record("train/fitness_mean", float(np.mean(fitness)))
@@ -413,16 +504,17 @@ class BaseES(BaseAlgorithm):
     ) -> None:
         """Save the model as SB3 does, plus the whole strategy state (RNG included) as an npz member.
 
-        :param path: path (".zip" added when it has no suffix) or a writable, seekable file object
+        The file is written to a temporary file next to ``path`` and then renamed over it, so a failed
+        save leaves the previous file intact. Saved inside a generation (e.g. by ``CheckpointCallback``),
+        the file holds the state as of that generation's start, from which training resumes exactly.
+        Runtime settings (:data:`RUNTIME_SETTINGS`) are not saved.
+
+        :param path: path (".zip" added when it has no suffix; not a folder) or a writable file object,
+            which receives the complete archive in one pass
         :param exclude: attributes to exclude in addition to the default ones
         :param include: attributes to include even if excluded by default
         """
-        path = _zip_path(path, for_writing=True)
-        super().save(path, exclude=exclude, include=include)
-        if isinstance(path, io.IOBase):
-            path.seek(0)
-        with zipfile.ZipFile(path, mode="a") as archive, archive.open(STRATEGY_STATE_FILE, "w", force_zip64=True) as f:
-            _write_state(f, self.strategy.get_state(), {"episode_rng": self._episode_rng.bit_generator.state})
+        save_model(self, path, exclude, include, self._generation_start)
 
     @classmethod
     def load(  # type: ignore[override]
@@ -437,27 +529,23 @@ class BaseES(BaseAlgorithm):
     ) -> SelfBaseES:
         """Load a model saved by :meth:`save`; ``env`` may be omitted for prediction (rl-zoo3's enjoy does).
 
+        ``sigma0`` and ``population_size`` given here must agree with the saved strategy (its state was built
+        for them; rl-zoo3's ``-i`` passes the YAML values): otherwise a ValueError names the parameter.
+        Runtime settings (``n_workers``, ``worker_backend``, ``env_factory``, ``ray_address``) are not in the
+        file: pass them here to use them (a file of an older sb3-es that has them loads with a warning).
+
         :param path: path (".zip" tried when missing) or file object
         :param env: new environment (must have the saved spaces)
         :param device: device of the policy
         :param custom_objects: objects that replace saved ones (see SB3)
         :param print_system_info: print saved and current system info
         :param force_reset: reset the environment before training
-        :param kwargs: attributes to change on the loaded model
+        :param kwargs: attributes to change on the loaded model (checked as in the constructor)
         :return: the loaded model, strategy state included
         """
-        path = _zip_path(path, for_writing=False)
+        path, state, meta, custom_objects = check_model_file(path, cls.__name__, kwargs, custom_objects)
         model = super().load(path, env, device, custom_objects, print_system_info, force_reset, **kwargs)
-        if isinstance(path, io.IOBase):
-            path.seek(0)
-        with zipfile.ZipFile(path) as archive:
-            if STRATEGY_STATE_FILE not in archive.namelist():
-                raise ValueError(f"{path!r} has no {STRATEGY_STATE_FILE}: not saved by an sb3-es algorithm")
-            with archive.open(STRATEGY_STATE_FILE) as f:
-                state, extra = _read_state(f)
-        model.strategy.set_state(state)
-        model._episode_rng.bit_generator.state = extra["episode_rng"]
-        model.policy.set_flat_parameters(model.strategy.mean)
+        restore_strategy(model, state, meta)
         return model
 
 
@@ -469,32 +557,3 @@ def _running_mean_std(moments: tuple | None) -> RunningMeanStd | None:
     rms = RunningMeanStd(shape=np.shape(mean))
     rms.mean, rms.var, rms.count = np.array(mean, copy=True), np.array(var, copy=True), count
     return rms
-
-
-def _zip_path(path: Any, for_writing: bool) -> Any:
-    """Resolve a save/load path the way SB3's ``open_path`` does (adding ".zip")."""
-    if isinstance(path, io.IOBase):
-        return path
-    p = pathlib.Path(path)
-    if for_writing:
-        return p.with_name(p.name + ".zip") if p.suffix == "" else p
-    if not p.exists() and pathlib.Path(f"{p}.zip").exists():
-        return pathlib.Path(f"{p}.zip")
-    return p
-
-
-def _write_state(f: Any, state: dict[str, Any], extra: dict[str, Any]) -> None:
-    """Strategy arrays as raw npz entries; its other values and ``extra`` as one JSON entry (no pickle)."""
-    arrays = {k: v for k, v in state.items() if isinstance(v, np.ndarray)}
-    meta = {k: (v.item() if isinstance(v, np.generic) else v) for k, v in state.items() if k not in arrays}
-    np.savez(f, __meta__=np.array(json.dumps({"strategy": meta, "extra": extra})), **arrays)
-
-
-def _read_state(f: Any) -> tuple[dict[str, Any], dict[str, Any]]:
-    with np.load(io.BytesIO(f.read()), allow_pickle=False) as data:
-        meta = json.loads(str(data["__meta__"]))
-        state: dict[str, Any] = meta["strategy"]
-        for key in data.files:
-            if key != "__meta__":
-                state[key] = data[key]  # npy keeps the memory order (C stays Fortran-ordered)
-    return state, meta["extra"]

@@ -149,8 +149,31 @@ class EvolutionStrategy:
         """Number of completed ``tell`` calls."""
         return self._generation
 
+    def set_mean(self, mean: ArrayLike) -> None:
+        """Move the mean of the search distribution (e.g. a warm start); sigma, paths and C are kept.
+
+        :param mean: array of shape (n,), finite
+        """
+        m = np.array(mean, dtype=np.float64).reshape(-1)
+        if m.shape != (self.n,):
+            raise ValueError(f"mean must have shape ({self.n},), got {np.shape(mean)}")
+        if not np.all(np.isfinite(m)):
+            raise ValueError("mean must be finite")
+        self._mean = m
+
+    @property
+    def rng_state(self) -> dict[str, Any]:
+        """State of the strategy's random generator (a copy); ``ask`` changes nothing else."""
+        return dict(copy.deepcopy(self._rng.bit_generator.state))
+
+    @rng_state.setter
+    def rng_state(self, state: dict[str, Any]) -> None:
+        self._rng.bit_generator.state = copy.deepcopy(state)
+
     def ask(self) -> NDArray[np.float64]:
         """Sample ``population_size`` candidates x_k = m + sigma * y_k, y_k ~ N(0, C) (tutorial eq. (38)).
+
+        Only the random generator advances: restoring ``rng_state`` undoes an ``ask``.
 
         :return: array of shape (population_size, n)
         """

@@ -275,6 +275,22 @@ class RestartStrategy:
         """The solution of :attr:`best_fitness` (a copy), None before the first ``tell``."""
         return None if self._best_x is None else self._best_x.copy()
 
+    @property
+    def rng_state(self) -> dict[str, Any]:
+        """State of the current run's random generator, the only state ``ask`` changes (a copy)."""
+        return self._inner.rng_state
+
+    @rng_state.setter
+    def rng_state(self, state: dict[str, Any]) -> None:
+        self._inner.rng_state = state
+
+    def set_mean(self, mean: ArrayLike) -> None:
+        """Move the current run's mean (e.g. a warm start); later restarts start as configured.
+
+        :param mean: array of shape (n,), finite
+        """
+        self._inner.set_mean(mean)
+
     def ask(self) -> NDArray[np.float64]:
         """Candidates of the current run, shape (population_size, n)."""
         return self._inner.ask()

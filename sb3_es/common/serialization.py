@@ -1,0 +1,276 @@
+"""The model file: SB3's zip plus the strategy state, written atomically and checked when read.
+
+A model file is the zip that SB3's ``BaseAlgorithm.save`` writes, plus one member,
+``es_state.npz``: the strategy's arrays as raw npy entries and everything else (numbers, the
+strategy's and the episode RNG's states, the format version, the saving algorithm) as one JSON
+entry, no pickle. Writing goes to a temporary file first (in the target's folder, then
+``os.replace``), so a failed save never damages the file that was there; a file object receives
+the finished archive in one pass. No ES math lives here.
+"""
+
+from __future__ import annotations
+
+import base64
+import io
+import json
+import os
+import pathlib
+import pickletools
+import shutil
+import tempfile
+import uuid
+import warnings
+import zipfile
+from collections.abc import Callable
+from typing import IO, Any
+
+import numpy as np
+from stable_baselines3.common.base_class import BaseAlgorithm
+
+from sb3_es.common.hyperparameters import RUNTIME_SETTINGS, check_hyperparameters, check_strategy_agrees
+
+#: name of the zip member holding the strategy state next to SB3's own files
+STRATEGY_STATE_FILE = "es_state.npz"
+#: version of the ``es_state.npz`` layout written by this code
+FORMAT_VERSION = 1
+#: layouts this code reads: 0 is the unversioned layout of sb3-es before versioning (same keys as 1)
+SUPPORTED_FORMATS = (0, 1)
+#: JSON entries every state needs besides the strategy's own keys
+REQUIRED_EXTRA = ("episode_rng",)
+
+
+def resolve_save_path(path: Any) -> Any:
+    """The path SB3 would write (".zip" added when there is no suffix); a folder is refused before anything is written.
+
+    :param path: str, ``pathlib.Path`` or a file object (returned as is)
+    """
+    if isinstance(path, io.IOBase):
+        return path
+    if not isinstance(path, (str, os.PathLike)):
+        raise TypeError(f"path must be a str, a pathlib.Path or a writable file object, got {type(path).__name__}")
+    p = pathlib.Path(path)
+    p = p.with_name(p.name + ".zip") if p.suffix == "" else p
+    if p.is_dir():
+        raise ValueError(f"Cannot save to '{p}': '{p}' is a folder. Give a file path, e.g. '{p / 'model.zip'}'")
+    return p
+
+
+def resolve_load_path(path: Any) -> Any:
+    """The path SB3 would read (".zip" tried when the path does not exist); file objects unchanged."""
+    if isinstance(path, io.IOBase):
+        return path
+    p = pathlib.Path(path)
+    if not p.exists() and pathlib.Path(f"{p}.zip").exists():
+        return pathlib.Path(f"{p}.zip")
+    return p
+
+
+def write_archive(target: Any, write_sb3: Callable[[IO[bytes]], None], state: dict[str, Any], meta: dict[str, Any]) -> None:
+    """Write SB3's members (``write_sb3(file)``) and the strategy state, then publish the archive.
+
+    :param target: a path from :func:`resolve_save_path` (replaced atomically) or a writable file object
+        (receives the complete archive at its current position, in one pass)
+    :param write_sb3: writes SB3's zip into the given binary file object
+    :param state: the strategy's ``get_state()``
+    :param meta: further JSON values stored next to the strategy's (format version, RNG states, ...)
+    """
+    if isinstance(target, io.IOBase):
+        if not target.writable():
+            raise ValueError(f"Expected a writable file object, got {target!r}")
+        with tempfile.TemporaryFile() as tmp:
+            _fill(tmp, write_sb3, state, meta)
+            tmp.seek(0)
+            shutil.copyfileobj(tmp, target)
+        return
+    target = pathlib.Path(target)
+    if not target.parent.exists():
+        warnings.warn(f"Path '{target.parent}' does not exist. Will create it.", stacklevel=3)
+        target.parent.mkdir(parents=True, exist_ok=True)
+    tmp_path = target.with_name(f".{target.name}.{uuid.uuid4().hex[:12]}.tmp")
+    # O_EXCL: never follow or reuse an existing file; mode 0o666 & ~umask, as a plain open() would give
+    fd = os.open(tmp_path, os.O_RDWR | os.O_CREAT | os.O_EXCL, 0o666)
+    try:
+        with os.fdopen(fd, "w+b") as f:
+            _fill(f, write_sb3, state, meta)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp_path, target)
+    except BaseException:
+        tmp_path.unlink(missing_ok=True)
+        raise
+
+
+def _fill(f: IO[bytes], write_sb3: Callable[[IO[bytes]], None], state: dict[str, Any], meta: dict[str, Any]) -> None:
+    write_sb3(f)
+    f.seek(0)
+    with zipfile.ZipFile(f, mode="a") as archive, archive.open(STRATEGY_STATE_FILE, "w", force_zip64=True) as member:
+        arrays = {k: v for k, v in state.items() if isinstance(v, np.ndarray)}
+        values = {k: (v.item() if isinstance(v, np.generic) else v) for k, v in state.items() if k not in arrays}
+        np.savez(member, __meta__=np.array(json.dumps({**meta, "strategy": values})), **arrays)
+
+
+class ArchiveInfo:
+    """What a model file holds, read without unpickling anything.
+
+    :param path: path or readable file object (its position is restored)
+    """
+
+    def __init__(self, path: Any) -> None:
+        start = path.tell() if isinstance(path, io.IOBase) else None
+        try:
+            with zipfile.ZipFile(path) as archive:
+                self.members = archive.namelist()
+                self.data: dict[str, Any] = json.loads(archive.read("data")) if "data" in self.members else {}
+                self._state = archive.read(STRATEGY_STATE_FILE) if STRATEGY_STATE_FILE in self.members else None
+        except zipfile.BadZipFile as e:
+            raise ValueError(f"{path!r} is not a model file (not a zip archive: {e})") from e
+        finally:
+            if start is not None:
+                path.seek(start)
+
+    @property
+    def is_es(self) -> bool:
+        """The file has a strategy state (saved by an sb3-es algorithm)."""
+        return self._state is not None
+
+    def policy_class_name(self) -> str:
+        """Dotted name of the saved policy class (from the pickle's GLOBAL opcodes, never executed)."""
+        entry = self.data.get("policy_class")
+        if not isinstance(entry, dict):
+            return repr(entry)
+        try:
+            strings = [
+                arg for op, arg, _ in pickletools.genops(base64.b64decode(entry[":serialized:"])) if isinstance(arg, str)
+            ]
+            if len(strings) >= 2:
+                return f"{strings[-2]}.{strings[-1]}"
+        except Exception:  # a damaged entry: fall back to the module name
+            pass
+        return f"{entry.get('__module__', '?')}.?"
+
+    def read_state(self) -> tuple[dict[str, Any], dict[str, Any]]:
+        """The strategy state and the other JSON values, after the format-version check."""
+        assert self._state is not None
+        with np.load(io.BytesIO(self._state), allow_pickle=False) as data:
+            if "__meta__" not in data.files:
+                raise ValueError(f"{STRATEGY_STATE_FILE} has no __meta__ entry: not a strategy state written by sb3-es")
+            meta = json.loads(str(data["__meta__"]))
+            version = meta.pop("format_version", 0 if "algorithm" not in meta else None)
+            if version not in SUPPORTED_FORMATS:
+                raise ValueError(
+                    f"{STRATEGY_STATE_FILE} has format version {version!r}; supported: "
+                    f"{', '.join(map(str, SUPPORTED_FORMATS[1:]))} (and the unversioned files of earlier sb3-es). "
+                    "It was written by another version of sb3-es."
+                )
+            state: dict[str, Any] = meta.pop("strategy")
+            for key in data.files:
+                if key != "__meta__":
+                    state[key] = data[key]  # npy keeps the memory order (C stays Fortran-ordered)
+        return state, meta
+
+
+def check_state_keys(state: dict[str, Any], meta: dict[str, Any], expected: set[str]) -> None:
+    """Refuse a strategy state whose keys differ from those the strategy has (names both lists).
+
+    :param state: the strategy state read from the file
+    :param meta: the other JSON values read from the file (``extra`` holds the episode RNG state)
+    :param expected: keys of the freshly built strategy's ``get_state()``
+    """
+    extra = meta.get("extra", {})
+    missing = sorted(expected - set(state)) + [k for k in REQUIRED_EXTRA if k not in extra]
+    unknown = sorted(set(state) - expected)
+    if missing or unknown:
+        raise ValueError(
+            f"{STRATEGY_STATE_FILE} does not match the strategy: missing keys {missing}, unknown keys {unknown}. "
+            "The file is damaged or was written by an incompatible version of sb3-es."
+        )
+
+
+def save_model(model: Any, path: Any, exclude: Any, include: Any, generation_start: Any = None) -> None:
+    """``BaseES.save``: SB3's members of ``model`` and its strategy state, written with :func:`write_archive`.
+
+    :param model: the ``BaseES`` model
+    :param path: path or writable file object
+    :param exclude: SB3's ``exclude``
+    :param include: SB3's ``include``
+    :param generation_start: the running generation's start (RNG states, ``num_timesteps``) when saving inside
+        a generation: the file then holds the state as of that start (``ask`` only advanced the RNGs)
+    """
+    target = resolve_save_path(path)
+    strategy = model.strategy
+    extra = {"episode_rng": model._episode_rng.bit_generator.state}
+    num_timesteps = model.num_timesteps
+    if generation_start is None:
+        state = strategy.get_state()
+    else:  # the state before this generation's ask(): rewind the RNG for the copy
+        current, strategy.rng_state = strategy.rng_state, generation_start.strategy_rng
+        try:
+            state = strategy.get_state()
+        finally:
+            strategy.rng_state = current
+        extra["episode_rng"] = generation_start.episode_rng
+        num_timesteps = generation_start.num_timesteps
+
+    def write_sb3(f: IO[bytes]) -> None:
+        current, model.num_timesteps = model.num_timesteps, num_timesteps
+        try:
+            BaseAlgorithm.save(model, f, exclude=exclude, include=include)  # type: ignore[arg-type]
+        finally:
+            model.num_timesteps = current
+
+    meta = {"format_version": FORMAT_VERSION, "algorithm": type(model).__name__, "extra": extra}
+    write_archive(target, write_sb3, state, meta)
+
+
+def check_model_file(
+    path: Any, algorithm: str, kwargs: dict[str, Any], custom_objects: dict[str, Any] | None
+) -> tuple[Any, dict[str, Any], dict[str, Any], dict[str, Any]]:
+    """Checks of ``BaseES.load`` before SB3 reads the file: who saved it, its format, the keyword arguments.
+
+    :param path: path or readable file object
+    :param algorithm: name of the loading class
+    :param kwargs: the keyword arguments given to ``load`` (checked as in the constructor)
+    :param custom_objects: SB3's ``custom_objects``
+    :return: the resolved path, the strategy state, the other JSON values, and ``custom_objects`` with the
+        runtime settings of an older file replaced by their defaults (never unpickled)
+    """
+    path = resolve_load_path(path)
+    info = ArchiveInfo(path)
+    if not info.is_es:
+        raise ValueError(
+            f"{path!r} was saved by another algorithm (policy class {info.policy_class_name()}), "
+            f"not by an sb3-es algorithm: load it with that algorithm's load(), not {algorithm}.load()"
+        )
+    state, meta = info.read_state()
+    saved_by = meta.get("algorithm")
+    if saved_by is not None and saved_by != algorithm:
+        raise ValueError(f"{path!r} was saved by {saved_by}, not {algorithm}: load it with {saved_by}.load()")
+    check_hyperparameters(**kwargs)
+    # an older file may store runtime settings: never unpickle them (a factory's module may be missing)
+    stored = [k for k in RUNTIME_SETTINGS if k in info.data]
+    lost = [k for k in stored if k not in kwargs and info.data[k] != RUNTIME_SETTINGS[k]]  # JSON null/1/"process"
+    if lost:
+        warnings.warn(
+            f"{path!r} stores the runtime settings {lost} (written by an older sb3-es): they are not restored "
+            "(defaults used); pass them to load() to use them",
+            UserWarning,
+            stacklevel=3,
+        )
+    custom_objects = {**{k: kwargs.get(k, RUNTIME_SETTINGS[k]) for k in stored}, **(custom_objects or {})}
+    return path, state, meta, custom_objects
+
+
+def restore_strategy(model: Any, state: dict[str, Any], meta: dict[str, Any]) -> None:
+    """Put a checked strategy state, the episode RNG and the mean policy into a model SB3 has just loaded.
+
+    :param model: the ``BaseES`` model built by SB3's ``load``
+    :param state: the strategy state from :func:`check_model_file`
+    :param meta: the other JSON values from :func:`check_model_file`
+    """
+    if state.get("strategy") != type(model.strategy).__name__:
+        raise ValueError(f"state is of strategy {state.get('strategy')!r}, cannot load it into {type(model).__name__}")
+    check_state_keys(state, meta, set(model.strategy.get_state()))
+    model.strategy.set_state(state)
+    model._episode_rng.bit_generator.state = meta["extra"]["episode_rng"]
+    model.policy.set_flat_parameters(model.strategy.mean)
+    check_strategy_agrees(model.strategy, model.population_size, model.sigma0)
