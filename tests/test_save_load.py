@@ -127,7 +127,7 @@ class _Stop(BaseCallback):
         return True
 
 
-@pytest.mark.parametrize(("how", "n_workers"), [("interrupt", 1), ("interrupt", 2), ("callback", 1)])
+@pytest.mark.parametrize(("how", "n_workers"), [("interrupt", 1), ("interrupt", 2), ("callback", 1), ("callback", 2)])
 def test_save_after_an_interrupted_generation_resumes_exactly(how, n_workers, tmp_path):
     total = 2400
     reference = SepCMAES("LinearPolicy", _normalized(), population_size=4, seed=7, n_workers=n_workers)
