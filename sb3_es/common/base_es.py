@@ -405,7 +405,7 @@ class BaseES(BaseAlgorithm):
     def _record_episode_ends(self, infos: list[dict[str, Any]], dones: np.ndarray) -> None:
         """As SB3's ``_update_info_buffer``, kept until the generation is told: a Monitor's ``info["episode"]``
         and ``info["is_success"]`` at episode ends."""
-        if not np.any(dones):  # a Monitor reports its episode at the episode's last step only
+        if not dones.any():  # a Monitor reports its episode at the episode's last step only
             return
         for slot in np.flatnonzero(dones):
             info = infos[slot]
