@@ -299,3 +299,17 @@ def test_committed_fixtures_still_load(version):
         np.testing.assert_array_equal(model.strategy.mean, expected["mean"])
         np.testing.assert_array_equal(model.strategy.ask(), expected["next_ask"])
     np.testing.assert_array_equal(model.policy.get_flat_parameters(), model.strategy.mean.astype(np.float32))
+
+
+def test_checkpoint_of_a_restarting_strategy_resumes_exactly(tmp_path):
+    """IPOP restarts (the population grows): a checkpoint inside a generation after a restart resumes exactly."""
+    kwargs = dict(population_size=4, seed=1, restarts="ipop", restart_kwargs=dict(stagnation_generations=1))
+    total = 4000
+    reference = CSAES("LinearPolicy", _normalized(), **kwargs)
+    checkpoint = CheckpointCallback(save_freq=150, save_path=str(tmp_path), name_prefix="es", save_vecnormalize=True)
+    reference.learn(total, callback=checkpoint)
+    assert reference.strategy.restarts > 0 and reference.strategy.population_size > 4
+    steps = max(int(p.name.split("_")[1]) for p in tmp_path.glob("es_*_steps.zip") if int(p.name.split("_")[1]) < 3000)
+    path = tmp_path / f"es_{steps}_steps.zip"
+    assert CSAES.load(path).num_timesteps < steps  # saved inside a generation: the state at its start
+    _resume_and_compare(CSAES, path, tmp_path / f"es_vecnormalize_{steps}_steps.pkl", reference, 1, total)
