@@ -345,7 +345,8 @@ def test_restarts_are_logged_and_the_best_candidate_is_kept(regime, tmp_path):
     assert model._episode_num == sum(run["evaluations"] for run in model.strategy.runs)
     returns = [ep["r"] for ep in model.ep_info_buffer]
     assert len(returns) == model._episode_num
-    assert model.best_fitness == max(returns)  # the best over all runs, not the current one's
+    # the best over all runs, not the current one's (logged returns are the Monitor's, rounded to 6 decimals)
+    assert model.best_fitness == pytest.approx(max(returns), abs=1e-6)
     np.testing.assert_array_equal(model.best_candidate, model.strategy.best_solution)
 
 
