@@ -271,11 +271,28 @@ def test_exact_resume_after_save_load(algo, tmp_path):
     np.testing.assert_array_equal(resumed.get_env().obs_rms.mean, reference.get_env().obs_rms.mean)
 
 
+class _EpisodeLengths(BaseCallback):
+    """Collects the length of every episode that ends (from the Monitor's info["episode"])."""
+
+    def __init__(self, lengths: list):
+        super().__init__()
+        self.lengths = lengths
+
+    def _on_step(self) -> bool:
+        pairs = zip(self.locals["dones"], self.locals["infos"], strict=True)
+        self.lengths += [info["episode"]["l"] for done, info in pairs if done]
+        return True
+
+
 def test_vecnormalize_statistics_update_during_rollouts():
     env = _make_normalized_env()
     model = CSAES("LinearPolicy", env, population_size=4, seed=0)
-    model.learn(1000)
-    assert env.obs_rms.count > model.num_timesteps * 0.9
+    lengths = []
+    model.learn(1000, callback=_EpisodeLengths(lengths))
+    # exactly one observation per environment step of the candidate episodes (reset observation included, the
+    # terminal one not), nothing else; num_timesteps rounds each generation up to a multiple of n_envs
+    assert env.obs_rms.count == pytest.approx(sum(lengths) + 1e-4, abs=1e-9)
+    assert 0 <= model.num_timesteps - sum(lengths) < env.num_envs * model.strategy.generation
     env.training = False
     count = env.obs_rms.count
     evaluate_policy(model, env, n_eval_episodes=1)
