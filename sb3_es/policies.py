@@ -5,8 +5,9 @@ Both are SB3 ``BasePolicy`` objects (``predict``, ``save``/``load``, ``obs_to_te
 given one weight vector per VecEnv slot, compute every slot's action in one product, which is
 what keeps ES training close to raw environment speed.
 
-Actions: argmax of the outputs for ``Discrete``; ``tanh`` scaled to the bounds for ``Box``
-(the paper's "Network Architecture" section).
+Actions: argmax of the outputs (plus the space's ``start``) for ``Discrete``; ``tanh`` scaled to the
+bounds for ``Box`` (the paper's "Network Architecture" section), rounded to the nearest integer for
+an integer ``Box`` (always inside the bounds, of the space's dtype).
 """
 
 from __future__ import annotations
@@ -23,17 +24,37 @@ from stable_baselines3.common.torch_layers import BaseFeaturesExtractor, Flatten
 from stable_baselines3.common.type_aliases import PyTorchObs
 from torch import nn
 
-SUPPORTED_SPACES = "observation space: Box; action space: Box (finite bounds) or Discrete"
+SUPPORTED_SPACES = (
+    "observation space: Box of shape (d1, ...) with d1 * ... >= 1; "
+    "action space: Box (finite bounds, float or integer dtype, at least one element) or Discrete"
+)
 
 #: numpy twins of the torch activations allowed in ``activation_fn``
 _NUMPY_ACTIVATIONS = {nn.Tanh: np.tanh, nn.ReLU: lambda x: np.maximum(x, 0.0), nn.Identity: lambda x: x}
 
 
 def check_spaces(observation_space: spaces.Space, action_space: spaces.Space) -> None:
-    """Raise a ValueError naming the unsupported space and what is supported."""
+    """Raise a ValueError naming the unsupported space and what is supported.
+
+    Refused: non-Box observations, scalar (shape ``()``) or empty observation spaces, empty or
+    unbounded Box actions, Box actions of a non-numeric dtype, action spaces other than Box/Discrete.
+    """
     if not isinstance(observation_space, spaces.Box):
         raise ValueError(f"Unsupported observation space {observation_space!r}; supported: {SUPPORTED_SPACES}")
+    if observation_space.shape == ():
+        raise ValueError(
+            f"Unsupported observation space {observation_space!r}: a scalar (shape ()); wrap the env in "
+            "gymnasium.wrappers.ReshapeObservation(env, (1,)) to give it shape (1,)"
+        )
+    if observation_space.shape is not None and 0 in observation_space.shape:
+        raise ValueError(
+            f"Unsupported observation space {observation_space!r}: it has no elements (shape {observation_space.shape})"
+        )
     if isinstance(action_space, spaces.Box):
+        if 0 in action_space.shape:
+            raise ValueError(f"Unsupported action space {action_space!r}: it has no elements (shape {action_space.shape})")
+        if not (np.issubdtype(action_space.dtype, np.floating) or np.issubdtype(action_space.dtype, np.integer)):
+            raise ValueError(f"Unsupported action space {action_space!r}: dtype must be a float or integer type")
         if not (np.all(np.isfinite(action_space.low)) and np.all(np.isfinite(action_space.high))):
             raise ValueError(f"Unsupported action space {action_space!r} (unbounded); supported: {SUPPORTED_SPACES}")
     elif not isinstance(action_space, spaces.Discrete):
@@ -92,6 +113,11 @@ class LinearPolicy(BasePolicy):
         self.features_dim = self.features_extractor.features_dim
         self._discrete = isinstance(action_space, spaces.Discrete)
         self.n_outputs = int(action_space.n) if self._discrete else int(np.prod(action_space.shape))
+        #: added to the argmax (Discrete(n, start)); None when the start is 0
+        self._action_start = int(action_space.start) if self._discrete and action_space.start != 0 else None
+        #: dtype of an integer Box action space (actions are rounded to it), else None
+        integer = not self._discrete and np.issubdtype(action_space.dtype, np.integer)
+        self._integer_dtype = action_space.dtype if integer else None
 
         sizes = [self.features_dim, *net_arch, self.n_outputs]
         layers: list[nn.Module] = []
@@ -135,8 +161,11 @@ class LinearPolicy(BasePolicy):
         features = self.extract_features(observation, self.features_extractor).to(th.float32)
         out = self.action_net(features)
         if self._discrete:
-            return out.argmax(dim=1)
+            index = out.argmax(dim=1)
+            return index if self._action_start is None else index + self._action_start
         action = self._th_center.to(out.device) + th.tanh(out) * self._th_half_range.to(out.device)
+        if self._integer_dtype is not None:  # tanh keeps it strictly inside the bounds: rounding stays inside
+            action = th.round(action).to(th.from_numpy(np.zeros(0, dtype=self._integer_dtype)).dtype)
         return action.reshape(-1, *self.action_space.shape)
 
     # ------------------------------------------------------------------ flat parameter vector (what the ES optimizes)
@@ -198,8 +227,11 @@ class LinearPolicy(BasePolicy):
             if i < last:
                 h = self._np_activation(h)
         if self._discrete:
-            return h.argmax(axis=1)
-        return (self._action_center + np.tanh(h) * self._action_half_range).reshape(len(h), *self.action_space.shape)
+            return h.argmax(axis=1) if self._action_start is None else h.argmax(axis=1) + self._action_start
+        actions = (self._action_center + np.tanh(h) * self._action_half_range).reshape(len(h), *self.action_space.shape)
+        if self._integer_dtype is not None:
+            return np.rint(actions).astype(self._integer_dtype)
+        return actions
 
 
 class MlpPolicy(LinearPolicy):

@@ -10,6 +10,7 @@ from __future__ import annotations
 import functools
 import importlib
 import inspect
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -78,21 +79,48 @@ def convert_es_params(params: dict[str, Any]) -> dict[str, Any]:
     return hyperparams
 
 
-def _patch_utils(module: Any) -> None:
-    module.ALGOS.update(ZOO_ALGOS)
+def _require(module: Any, *names: str) -> list[Any]:
+    """The attributes ``names`` of an rl-zoo3 module, or an AttributeError saying which one is missing."""
+    missing = [name for name in names if not hasattr(module, name)]
+    if missing:
+        raise AttributeError(f"{module.__name__} has no {', '.join(missing)} (an rl-zoo3 version sb3-es does not support)")
+    return [getattr(module, name) for name in names]
 
 
-def _patch_hyperparams_opt(module: Any) -> None:
+# Every patch checks all it needs before changing anything and returns how to take itself back.
+def _patch_utils(module: Any) -> Callable[[], None]:
+    (algos,) = _require(module, "ALGOS")
+    previous = {key: algos[key] for key in ZOO_ALGOS if key in algos}
+    algos.update(ZOO_ALGOS)
+
+    def undo() -> None:
+        for key in ZOO_ALGOS:
+            algos.pop(key, None)
+        algos.update(previous)
+
+    return undo
+
+
+def _patch_hyperparams_opt(module: Any) -> Callable[[], None]:
+    samplers, converters = _require(module, "HYPERPARAMS_SAMPLER", "HYPERPARAMS_CONVERTER")
+    added = [(table, key) for table in (samplers, converters) for key in ZOO_ALGOS if key not in table]
     for key in ZOO_ALGOS:
-        module.HYPERPARAMS_SAMPLER.setdefault(key, sample_es_params)
-        module.HYPERPARAMS_CONVERTER.setdefault(key, convert_es_params)
+        samplers.setdefault(key, sample_es_params)
+        converters.setdefault(key, convert_es_params)
+
+    def undo() -> None:
+        for table, key in added:
+            table.pop(key, None)
+
+    return undo
 
 
-def _patch_exp_manager(module: Any) -> None:
-    manager = module.ExperimentManager
-    if getattr(manager.__init__, "_sb3_es_patched", False):
-        return
+def _patch_exp_manager(module: Any) -> Callable[[], None]:
+    (manager,) = _require(module, "ExperimentManager")
     original = manager.__init__
+    if getattr(original, "_sb3_es_patched", False):
+        return lambda: None
+    (original_preprocess,) = _require(manager, "_preprocess_hyperparams")
     signature = inspect.signature(original)
 
     @functools.wraps(original)
@@ -101,8 +129,6 @@ def _patch_exp_manager(module: Any) -> None:
         bound = signature.bind(self, *args, **kwargs)
         if self.algo in ZOO_ALGOS and bound.arguments.get("config") is None:
             self.config = default_config(self.algo)  # our YAML for our algos; -conf still overrides
-
-    original_preprocess = manager._preprocess_hyperparams
 
     @functools.wraps(original_preprocess)
     def _preprocess_hyperparams(self: Any, hyperparams: dict[str, Any]) -> Any:
@@ -114,6 +140,12 @@ def _patch_exp_manager(module: Any) -> None:
     __init__._sb3_es_patched = True  # type: ignore[attr-defined]
     manager.__init__ = __init__
     manager._preprocess_hyperparams = _preprocess_hyperparams
+
+    def undo() -> None:
+        manager.__init__ = original
+        manager._preprocess_hyperparams = original_preprocess
+
+    return undo
 
 
 def share_env_kwargs(manager: Any) -> None:
@@ -138,6 +170,9 @@ _PATCHES = {
     "rl_zoo3.hyperparams_opt": _patch_hyperparams_opt,
     "rl_zoo3.exp_manager": _patch_exp_manager,
 }
+
+#: how to take back the patches applied so far (newest last)
+_APPLIED: list[Callable[[], None]] = []
 
 
 #: the line of ``rl_zoo3.push_to_hub`` before which :func:`sb3_es_model_card` wraps ``generate_model_card``
@@ -258,17 +293,33 @@ def sb3_es_model_card(generate: Any) -> Any:
 
 
 def patch_module(name: str) -> None:
-    """Patch one loaded rl-zoo3 module (idempotent).
+    """Patch one loaded rl-zoo3 module (idempotent); all or nothing.
+
+    If the patch fails (e.g. an rl-zoo3 version without ``ALGOS``), the module is left unchanged,
+    the patches of the other modules applied before are taken back (:func:`unpatch`) and the error
+    is raised again.
 
     :param name: ``rl_zoo3.utils``, ``rl_zoo3.hyperparams_opt`` or ``rl_zoo3.exp_manager``
     """
     import sys
 
     module = sys.modules[name]
-    _PATCHES[name](module)
+    try:
+        undo = _PATCHES[name](module)
+    except Exception:
+        unpatch()
+        raise
+    _APPLIED.append(undo)
+
+
+def unpatch() -> None:
+    """Take back every patch applied by :func:`patch_module` / :func:`register`, newest first."""
+    while _APPLIED:
+        _APPLIED.pop()()
 
 
 def register() -> None:
     """Explicitly import rl-zoo3 and register sb3-es in it (idempotent); needs ``sb3-es[zoo]``."""
-    for name, patch in _PATCHES.items():
-        patch(importlib.import_module(name))
+    for name in _PATCHES:
+        importlib.import_module(name)
+        patch_module(name)

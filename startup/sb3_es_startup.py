@@ -20,13 +20,30 @@ TARGETS = frozenset({"rl_zoo3.utils", "rl_zoo3.hyperparams_opt", "rl_zoo3.exp_ma
 SOURCE_FIXED = frozenset({"rl_zoo3.benchmark", "rl_zoo3.record_training", "rl_zoo3.push_to_hub"})
 
 
+#: set after the first failure: one warning, and rl-zoo3 stays as it was (no further patch)
+_failed = False
+
+
+def _warn(name: str, exc: BaseException) -> None:
+    global _failed
+    _failed = True
+    print(
+        f"sb3-es: could not register with rl-zoo3 ({name}: {exc!r}); rl-zoo3 is left as it was, "
+        "without the sb3-es algorithms",
+        file=sys.stderr,
+    )
+
+
 def _patch(name: str) -> None:
+    """Patch ``name`` via ``sb3_es.zoo``; a failure never breaks the interpreter or rl-zoo3 (one warning)."""
+    if _failed:
+        return
     try:
         from sb3_es import zoo
-    except Exception as exc:  # never break the interpreter or rl-zoo3 because of the plugin
-        print(f"sb3-es: could not register with rl-zoo3 ({exc!r})", file=sys.stderr)
-        return
-    zoo.patch_module(name)
+
+        zoo.patch_module(name)  # all or nothing: on failure it takes back the patches applied before
+    except Exception as exc:
+        _warn(name, exc)
 
 
 class _PatchingLoader:
@@ -42,10 +59,13 @@ class _PatchingLoader:
         return self._loader.create_module(spec)  # type: ignore[attr-defined]
 
     def get_code(self, name: str) -> object:  # what ``python -m`` (runpy) runs
-        if name in SOURCE_FIXED:
-            from sb3_es import zoo
+        if name in SOURCE_FIXED and not _failed:
+            try:
+                from sb3_es import zoo
 
-            return zoo.fixed_code(self._loader, name)
+                return zoo.fixed_code(self._loader, name)
+            except Exception as exc:  # run upstream's code unchanged
+                _warn(name, exc)
         return self._loader.get_code(name)  # type: ignore[attr-defined]
 
     def exec_module(self, module: object) -> None:

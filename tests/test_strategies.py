@@ -320,3 +320,49 @@ def test_set_mean_and_rng_state_undo_an_ask(cls):
         es.set_mean(np.ones(3))
     with pytest.raises(ValueError, match="mean must be finite"):
         es.set_mean(np.full(N, np.nan))
+
+
+@pytest.mark.parametrize("cls", ALL)
+def test_flat_generation_leaves_the_distribution_and_warns_once(cls):
+    es = cls(5, 0.5, population_size=6, seed=0)
+    x = es.ask()
+    es.tell(x, sphere(x))
+    before = es.get_state()
+    with pytest.warns(RuntimeWarning, match=r"flat fitness at generation 2 \(all 6 candidates have fitness 3\.0\)"):
+        es.tell(es.ask(), np.full(6, 3.0))
+    with warnings.catch_warnings():
+        warnings.filterwarnings("error", message=".*flat fitness")  # once only
+        warnings.filterwarnings("ignore", message=".*non-finite fitness")
+        es.tell(es.ask(), np.full(6, np.nan))  # all non-finite: flat too (all rank worst)
+    after = es.get_state()
+    assert es.generation == 3 and es.n_flat_generations == 2
+    for key, value in before.items():
+        if key not in ("_generation", "n_flat_generations", "rng_state"):
+            np.testing.assert_array_equal(after[key], value, err_msg=key)
+    x = es.ask()
+    es.tell(x, sphere(x))  # a non-flat generation updates again
+    assert not np.array_equal(es.mean, before["_mean"]) and es.n_flat_generations == 2
+
+
+#: sha256 (first 16 hex digits) of the state arrays after 30 generations with ties but no flat
+#: generation, computed with the code before flat generations were detected (issue 10, item 19)
+NON_FLAT_DIGESTS = {"CSAStrategy": "801636634378fe80", "SepCMAStrategy": "defbe567b380c7cd", "CMAStrategy": "fa0e350e20a0bf4c"}
+
+
+@pytest.mark.parametrize("cls", ALL)
+def test_non_flat_generations_are_unchanged_bit_for_bit(cls):
+    import hashlib
+
+    es = cls(6, 0.5, seed=7)
+    for _ in range(30):
+        x = es.ask()
+        f = sphere(x)
+        f[:2] = f[2]  # ties, but not flat
+        es.tell(x, f)
+    state, digest = es.get_state(), hashlib.sha256()
+    for key in sorted(state):
+        if isinstance(state[key], np.ndarray):
+            digest.update(key.encode())
+            digest.update(np.ascontiguousarray(state[key]).tobytes())
+    digest.update(repr(float(es.sigma)).encode())
+    assert digest.hexdigest()[:16] == NON_FLAT_DIGESTS[cls.__name__]

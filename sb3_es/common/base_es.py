@@ -11,6 +11,7 @@ from __future__ import annotations
 import copy
 import io
 import math
+import numbers
 import os
 import pathlib
 import sys
@@ -32,6 +33,7 @@ from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, TensorD
 from stable_baselines3.common.utils import configure_logger, safe_mean
 
 from sb3_es.common.callback_steps import CallbackSteps
+from sb3_es.common.env_checks import DEFAULT_MAX_EPISODE_STEPS, env_step_limit
 from sb3_es.common.evaluation import RolloutResult, check_vec_env, evaluate_candidates, merge_obs_moments
 from sb3_es.common.hyperparameters import RUNTIME_SETTINGS, check_hyperparameters
 from sb3_es.common.serialization import STRATEGY_STATE_FILE, check_model_file, restore_strategy, save_model
@@ -94,6 +96,9 @@ class BaseES(BaseAlgorithm):
         :class:`~sb3_es.strategies.RestartStrategy`
     :param restart_kwargs: options of the restarts (``restart_from``, ``max_restarts``,
         ``stagnation_generations``, ... see :data:`~sb3_es.strategies.RESTART_OPTIONS`); only with ``restarts``
+    :param max_episode_steps: truncate every episode after this many steps (as a TimeLimit would), in addition
+        to the env's own TimeLimit; None (default): the env's TimeLimit, and for an env without one
+        ``DEFAULT_MAX_EPISODE_STEPS`` (100000) with a warning, so that ``learn`` always returns
     :param _init_setup_model: whether or not to build the model on creation
     """
 
@@ -123,6 +128,7 @@ class BaseES(BaseAlgorithm):
         ray_address: str | None = None,
         restarts: str | None = None,
         restart_kwargs: dict[str, Any] | None = None,
+        max_episode_steps: int | None = None,
         _init_setup_model: bool = True,
     ) -> None:
         # check cheap hyperparameters before any environment is built
@@ -146,6 +152,7 @@ class BaseES(BaseAlgorithm):
             warnings.warn(f"sigma0={sigma0!r} is outside {SIGMA0_WARN_RANGE}: the search will hardly move or blow up")
         if n_eval_episodes > N_EVAL_EPISODES_WARN:
             warnings.warn(f"n_eval_episodes={n_eval_episodes}: that many episodes per candidate (> {N_EVAL_EPISODES_WARN})")
+        max_episode_steps = _checked_max_episode_steps(max_episode_steps)
         super().__init__(
             policy=policy,
             env=env,
@@ -168,6 +175,10 @@ class BaseES(BaseAlgorithm):
         self.ray_address = ray_address
         self.restarts = restarts
         self.restart_kwargs = dict(restart_kwargs or {})
+        self.max_episode_steps = max_episode_steps
+        #: episodes (cumulative) with a non-finite observation: kept out of VecNormalize, their candidate ranks worst
+        self.n_non_finite_obs_episodes = 0
+        self._episode_bound = DEFAULT_MAX_EPISODE_STEPS
         self._worker_pool: Any = None
         self.best_candidate: np.ndarray | None = None
         self.best_fitness = -math.inf
@@ -282,6 +293,7 @@ class BaseES(BaseAlgorithm):
         )  # fmt: skip
         callback.on_training_start(locals(), globals())
         assert self.env is not None, "You must set the environment before calling learn()"
+        self._episode_bound = self._episode_step_bound()
         try:
             while self.num_timesteps < total_timesteps:
                 if not self._run_whole_generation(callback):
@@ -353,13 +365,16 @@ class BaseES(BaseAlgorithm):
             result = self._workers().evaluate(candidates, task_seeds, obs_rms)
             self._replay_steps(result, steps)
         else:
-            result = evaluate_candidates(self.env, self.policy, candidates, task_seeds, steps.vec_step)
+            result = evaluate_candidates(
+                self.env, self.policy, candidates, task_seeds, steps.vec_step, max_episode_steps=self._episode_bound
+            )
             steps.finish(result.completed)
         callback.on_rollout_end()
         if steps.dropped:
             return False
+        non_finite = self._drop_non_finite_obs(result)
         self._update_obs_statistics(result)
-        self._tell(candidates, result, obs_rms)
+        self._tell(candidates, result, obs_rms, non_finite)
         return not steps.stopped
 
     # ------------------------------------------------------------------ workers
@@ -373,6 +388,7 @@ class BaseES(BaseAlgorithm):
                 policy_class=type(self.policy),
                 policy_kwargs=self.policy._get_constructor_parameters(),
                 wrappers=ObsChain(self.env).worker_wrappers(),
+                max_episode_steps=self._episode_bound,
             )
             n_workers = self.n_workers
             if self.restarts is None:  # more would get no candidate (restarts can grow the population)
@@ -422,14 +438,64 @@ class BaseES(BaseAlgorithm):
         if vec_normalize is not None and vec_normalize.training and result.obs_moments is not None:
             merge_obs_moments(vec_normalize.obs_rms, result.obs_moments)
 
-    def _tell(self, candidates: np.ndarray, result: RolloutResult, obs_rms: tuple | None) -> None:
+    def _episode_step_bound(self) -> int:
+        """Steps after which an episode is truncated: ``max_episode_steps`` and/or the env's own TimeLimit."""
+        assert self.env is not None
+        own = env_step_limit(self.env)
+        if self.max_episode_steps is not None:
+            return self.max_episode_steps if own is None else min(own, self.max_episode_steps)
+        if own is not None:
+            return own
+        warnings.warn(
+            f"The training env has no TimeLimit: every episode is truncated after max_episode_steps="
+            f"{DEFAULT_MAX_EPISODE_STEPS} steps (the default). Pass max_episode_steps=<int> to "
+            f"{type(self).__name__}, or wrap the env in gymnasium.wrappers.TimeLimit.",
+            UserWarning,
+            stacklevel=3,
+        )
+        return DEFAULT_MAX_EPISODE_STEPS
+
+    def _drop_non_finite_obs(self, result: RolloutResult) -> np.ndarray | None:
+        """Remove the moments of episodes with a non-finite observation (NaN/inf propagate into their moments).
+
+        :return: per candidate, whether one of its episodes had one (None without observation moments)
+        """
+        if result.obs_moments is None:
+            return None
+        counts, means, variances = result.obs_moments
+        n_tasks = len(counts)
+        bad = ~(np.isfinite(means.reshape(n_tasks, -1)).all(axis=1) & np.isfinite(variances.reshape(n_tasks, -1)).all(axis=1))
+        bad &= counts > 0
+        n_bad = int(bad.sum())
+        if n_bad == 0:
+            return None
+        if self.n_non_finite_obs_episodes == 0:
+            warnings.warn(
+                f"{n_bad} episode(s) of generation {self.strategy.generation} had a non-finite observation (NaN/inf): "
+                "they are kept out of the VecNormalize statistics and their candidates rank worst "
+                "(counted in model.n_non_finite_obs_episodes, logged as train/non_finite_obs_episodes)",
+                RuntimeWarning,
+                stacklevel=3,
+            )
+        self.n_non_finite_obs_episodes += n_bad
+        counts = np.where(bad, 0, counts)
+        result.obs_moments = (counts, means, variances)
+        return bad.reshape(result.returns.shape).any(axis=1)
+
+    def _tell(
+        self, candidates: np.ndarray, result: RolloutResult, obs_rms: tuple | None, non_finite_obs: np.ndarray | None = None
+    ) -> None:
         fitness = result.fitness(self.alive_bonus_offset)
-        self.strategy.tell(candidates, -fitness)  # strategies minimize
-        best = int(np.argmax(fitness))
-        if fitness[best] > self.best_fitness:
-            self.best_fitness = float(fitness[best])
-            self.best_candidate = candidates[best].copy()
-            self.best_candidate_obs_rms = _running_mean_std(obs_rms)
+        if non_finite_obs is not None:
+            fitness = np.where(non_finite_obs, np.nan, fitness)  # ranked worst by the strategy
+        self.strategy.tell(candidates, -fitness)  # strategies minimize; non-finite fitness ranks worst
+        finite = np.isfinite(fitness)
+        if finite.any():  # NaN and +-inf never become the best
+            best = int(np.argmax(np.where(finite, fitness, -np.inf)))
+            if fitness[best] > self.best_fitness:
+                self.best_fitness = float(fitness[best])
+                self.best_candidate = candidates[best].copy()
+                self.best_candidate_obs_rms = _running_mean_std(obs_rms)
         self.policy.set_flat_parameters(self.strategy.mean)
         # logged episodes: the Monitor's when there is one (what PPO logs), else the returns the ES saw
         episodes = self._pending_episodes
@@ -455,15 +521,18 @@ class BaseES(BaseAlgorithm):
             self.logger.record("rollout/success_rate", safe_mean(self.ep_success_buffer))
         fitness = self._last_fitness
         if fitness is not None:
-            self.logger.record("train/fitness_mean", float(np.mean(fitness)))
-            self.logger.record("train/fitness_max", float(np.max(fitness)))
-            self.logger.record("train/fitness_std", float(np.std(fitness)))
+            fitness = fitness[np.isfinite(fitness)]  # over the finite ones (NaN when there is none)
+            self.logger.record("train/fitness_mean", float(np.mean(fitness)) if fitness.size else math.nan)
+            self.logger.record("train/fitness_max", float(np.max(fitness)) if fitness.size else math.nan)
+            self.logger.record("train/fitness_std", float(np.std(fitness)) if fitness.size else math.nan)
         self.logger.record("train/best_fitness", self.best_fitness)
         self.logger.record("train/sigma", self.strategy.sigma)
         self.logger.record("train/generation", self.strategy.generation)
         self.logger.record("train/population_size", self.strategy.population_size)
         self.logger.record("train/n_resets", self.strategy.n_resets)
         self.logger.record("train/restarts", getattr(self.strategy, "restarts", 0))
+        self.logger.record("train/flat_generations", self.strategy.n_flat_generations)
+        self.logger.record("train/non_finite_obs_episodes", self.n_non_finite_obs_episodes)
         self.logger.record("time/fps", fps)
         self.logger.record("time/time_elapsed", int(time_elapsed), exclude="tensorboard")
         self.logger.record("time/total_timesteps", self.num_timesteps, exclude="tensorboard")
@@ -557,3 +626,14 @@ def _running_mean_std(moments: tuple | None) -> RunningMeanStd | None:
     rms = RunningMeanStd(shape=np.shape(mean))
     rms.mean, rms.var, rms.count = np.array(mean, copy=True), np.array(var, copy=True), count
     return rms
+
+
+def _checked_max_episode_steps(value: Any) -> int | None:
+    """``max_episode_steps`` as an int >= 1 or None; TypeError/ValueError naming it otherwise."""
+    if value is None:
+        return None
+    if isinstance(value, bool) or not isinstance(value, numbers.Integral):
+        raise TypeError(f"max_episode_steps must be an int >= 1 or None, got {value!r}")
+    if value < 1:
+        raise ValueError(f"max_episode_steps must be an int >= 1 or None, got {value!r}")
+    return int(value)

@@ -78,6 +78,23 @@ def merge_obs_moments(rms: RunningMeanStd, moments: tuple[np.ndarray, np.ndarray
             rms.update_from_moments(mean, var, float(count))
 
 
+def _steps_to_bound(ep_length: np.ndarray, running: np.ndarray, max_episode_steps: int) -> int:
+    """Steps until the longest running episode reaches ``max_episode_steps`` (at least 1)."""
+    return max(max_episode_steps - int(ep_length[running].max(initial=0)), 1)
+
+
+def _truncate_at_bound(
+    dones: np.ndarray, truncated: np.ndarray, active: np.ndarray, ep_length: np.ndarray, max_episode_steps: int
+) -> tuple[np.ndarray, int]:
+    """End of the countdown: mark the episodes at the bound done and ``truncated``, as a TimeLimit would
+    (countdown 0: recount after the restarts); when none is there (the longest one ended earlier), the new countdown."""
+    cut = active & (ep_length >= max_episode_steps) & ~dones
+    if cut.any():
+        truncated[cut] = True
+        return dones | cut, 0
+    return dones, _steps_to_bound(ep_length, active, max_episode_steps)
+
+
 def evaluate_candidates(
     env: VecEnv,
     policy: LinearPolicy,
@@ -85,6 +102,7 @@ def evaluate_candidates(
     task_seeds: np.ndarray,
     step_hook: StepHook | None = None,
     record_episodes: bool = False,
+    max_episode_steps: int | None = None,
 ) -> RolloutResult:
     """Run one episode per entry of ``task_seeds`` (shape (n_candidates, n_episodes)) for every candidate.
 
@@ -98,6 +116,8 @@ def evaluate_candidates(
         episode end the next episode's first one, the last one in ``info["terminal_observation"]``);
         returning False stops early
     :param record_episodes: also return every task's first observation and last info dict
+    :param max_episode_steps: an episode that has not ended after this many steps is truncated (as by a
+        TimeLimit; its last observation is not counted in the moments); None: no bound but the env's own
     :return: returns, lengths and observation moments per task
     """
     task_seeds = np.asarray(task_seeds)
@@ -154,6 +174,9 @@ def evaluate_candidates(
     obs = raw_obs if identity else np.stack(initial)
     n_running = int(np.count_nonzero(slot_task >= 0))
     stop_requested = False
+    # at most the steps until the longest running episode reaches max_episode_steps: a countdown, so that
+    # the slots are compared with the bound only about once per max_episode_steps steps
+    horizon = max_episode_steps if max_episode_steps is not None else -1
     while n_running > 0 and not stop_requested:
         active = slot_task >= 0
         n_active = n_running
@@ -162,6 +185,8 @@ def evaluate_candidates(
         obs = raw_obs if identity else chain.observe(raw_obs)
         ep_return += rewards
         ep_length += 1
+        if horizon > 0 and (horizon := horizon - 1) == 0:
+            dones, horizon = _truncate_at_bound(dones, slots.truncated, active, ep_length, max_episode_steps)  # type: ignore[arg-type]
         if track:
             counted = active & ~dones
             tasks = slot_task[counted]
@@ -180,6 +205,8 @@ def evaluate_candidates(
                 final_infos[task] = info
                 obs[slot] = start(slot)
                 n_running += int(slot_task[slot] >= 0) - 1
+            # after truncating: count down from the longest episode still running
+            horizon = _steps_to_bound(ep_length, slot_task >= 0, max_episode_steps) if horizon == 0 else horizon  # type: ignore[arg-type]
         if step_hook is not None:
             stop_requested = not step_hook(obs, rewards, dones, infos, n_active)
     moments = None

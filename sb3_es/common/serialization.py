@@ -37,6 +37,8 @@ FORMAT_VERSION = 1
 SUPPORTED_FORMATS = (0, 1)
 #: JSON entries every state needs besides the strategy's own keys
 REQUIRED_EXTRA = ("episode_rng",)
+#: strategy state keys added after format 1 was written; a file without them loads with the fresh strategy's value
+OPTIONAL_STATE_KEYS = frozenset({"n_flat_generations", "_finished_flat", "inner.n_flat_generations"})
 
 
 def resolve_save_path(path: Any) -> Any:
@@ -177,7 +179,7 @@ def check_state_keys(state: dict[str, Any], meta: dict[str, Any], expected: set[
     :param expected: keys of the freshly built strategy's ``get_state()``
     """
     extra = meta.get("extra", {})
-    missing = sorted(expected - set(state)) + [k for k in REQUIRED_EXTRA if k not in extra]
+    missing = sorted(expected - set(state) - OPTIONAL_STATE_KEYS) + [k for k in REQUIRED_EXTRA if k not in extra]
     unknown = sorted(set(state) - expected)
     if missing or unknown:
         raise ValueError(

@@ -25,6 +25,7 @@ import gymnasium as gym
 import numpy as np
 
 from sb3_es.common import lifecycle
+from sb3_es.common.env_checks import check_env_spaces, rebuild_differences
 from sb3_es.common.evaluation import RolloutResult, evaluate_candidates
 from sb3_es.common.vec_slots import build_worker_vec_env
 
@@ -62,6 +63,25 @@ class SpecEnvFactory:
     def __call__(self) -> gym.Env:
         return gym.make(self.spec)
 
+    def warn_if_env_differs(self, envs: list[gym.Env]) -> None:
+        """Warn when the training env objects differ from a fresh build (changed after ``gym.make``)."""
+        rebuilt = self()
+        try:
+            for env in envs:
+                differences = rebuild_differences(env, rebuilt, self.spec.kwargs)
+                if differences:
+                    warnings.warn(
+                        f"Workers rebuild the training env from its gymnasium spec ({self.spec.id}), but the training "
+                        f"env object differs from a fresh build: {'; '.join(differences)}. The workers would train the "
+                        "env as gym.make builds it (so n_workers=1 and n_workers>1 would train different envs): pass "
+                        "env_factory=<a callable returning the changed env>, or give the change to gym.make as a kwarg.",
+                        UserWarning,
+                        stacklevel=4,
+                    )
+                    return
+        finally:
+            rebuilt.close()
+
 
 def make_env_factory(env: Any, env_factory: Callable[[], gym.Env] | None) -> Callable[[], gym.Env]:
     """The user's factory, else one rebuilt from the VecEnv's gymnasium spec (clear error if impossible).
@@ -80,7 +100,10 @@ def make_env_factory(env: Any, env_factory: Callable[[], gym.Env] | None) -> Cal
             "Cannot rebuild the training env in workers: it has no gymnasium spec (not made by gym.make). "
             "Pass env_factory=<a callable returning the gymnasium env>."
         )
-    return SpecEnvFactory(spec)
+    factory = SpecEnvFactory(spec)
+    if hasattr(base, "envs"):  # the env objects are in this process (DummyVecEnv): compare them to a fresh build
+        factory.warn_if_env_differs(base.envs)
+    return factory
 
 
 # ---------------------------------------------------------------------------------------------- worker side
@@ -104,6 +127,7 @@ class WorkerSpec:
     policy_class: type
     policy_kwargs: dict[str, Any]
     wrappers: list[tuple[str, dict[str, Any]]]  # VecEnv wrappers to rebuild (ObsChain.worker_wrappers)
+    max_episode_steps: int | None = None  # episode bound (see evaluate_candidates)
 
 
 class WorkerState:
@@ -117,12 +141,17 @@ class WorkerState:
         self.env = build_worker_vec_env(DummyVecEnv([spec.env_factory] * spec.n_slots), spec.wrappers)
         self.vec_normalize = unwrap_vec_normalize(self.env)
         self.policy = spec.policy_class(**spec.policy_kwargs)
+        source = "the env rebuilt from the gymnasium spec" if isinstance(spec.env_factory, SpecEnvFactory) else "env_factory"
+        check_env_spaces(self.env, self.policy.observation_space, self.policy.action_space, source)
+        self.max_episode_steps = spec.max_episode_steps
 
     def evaluate(self, candidates: np.ndarray, task_seeds: np.ndarray, obs_rms: tuple | None) -> tuple:
         if obs_rms is not None:
             rms = self.vec_normalize.obs_rms
             rms.mean, rms.var, rms.count = obs_rms
-        result = evaluate_candidates(self.env, self.policy, candidates, task_seeds, record_episodes=True)
+        result = evaluate_candidates(
+            self.env, self.policy, candidates, task_seeds, record_episodes=True, max_episode_steps=self.max_episode_steps
+        )
         return result.returns, result.lengths, result.obs_moments, result.first_obs, result.final_infos
 
 

@@ -79,6 +79,7 @@ class EvolutionStrategy:
     chi_n: float
     p_sigma: NDArray[np.float64]
     n_resets: int
+    n_flat_generations: int
     _mean: NDArray[np.float64]
     _sigma: float
     _generation: int
@@ -131,6 +132,7 @@ class EvolutionStrategy:
         self.p_sigma = np.zeros(n_)
         self._generation = 0
         self.n_resets = 0
+        self.n_flat_generations = 0
         self._init_shape()
 
     # ------------------------------------------------------------------ public API
@@ -185,8 +187,15 @@ class EvolutionStrategy:
 
         :param solutions: array of shape (population_size, n), as returned by ``ask``
         :param fitness: array of shape (population_size,); NaN/inf rank as worst (with a warning)
+
+        A *flat* generation (every candidate has the same fitness, all non-finite included) carries
+        no ranking information: the distribution (mean, sigma, paths, C) is left unchanged, the
+        generation is counted in ``generation`` and ``n_flat_generations`` (warning the first time).
         """
         x, f = self._check_tell(solutions, fitness)
+        if f[0] == f.max() == f.min():
+            self._flat_generation(f[0])
+            return
         order = np.argsort(f, kind="stable")
         y_sel = (x[order[: self.mu]] - self._mean) / self._sigma
         y_w = self.weights @ y_sel  # tutorial eq. (41)
@@ -204,6 +213,29 @@ class EvolutionStrategy:
             self._sigma *= float(np.exp((c_s / self.d_sigma) * (norm_p / self.chi_n - 1)))  # eq. (44)
         self._generation += 1
         self._guard_degeneracy()
+
+    def _flat_generation(self, value: float) -> None:
+        """Keep the distribution on a flat generation.
+
+        Any selection among equal fitness values is arbitrary: the update would be a random walk
+        of the mean and of log(sigma) (the sigma drift of issue 10, item 19) that takes a policy
+        off a task it solves at a bounded maximum return. Keeping the distribution is the update's
+        expectation under random tie-breaking (to first order), without its noise. pycma stops on
+        flat fitness (its ``tolflatfitness`` termination criterion, cma 4.x) and Hansen's reference
+        cmaes.m increases sigma to escape plateaus; here the strategy samples again from the same
+        distribution, so a later non-flat generation continues exactly as the canonical algorithm.
+        """
+        self._generation += 1
+        self.n_flat_generations += 1
+        if self.n_flat_generations == 1:
+            warnings.warn(
+                f"{type(self).__name__}: flat fitness at generation {self._generation} (all {self.population_size} "
+                f"candidates have fitness {float(value)!r}): the distribution is left unchanged on flat generations "
+                "(counted in n_flat_generations). Many flat generations: the task is solved at a bounded "
+                "maximum, or sigma0 is too small (or too large) for the fitness to tell candidates apart",
+                RuntimeWarning,
+                stacklevel=4,
+            )
 
     def get_state(self) -> dict[str, Any]:
         """Everything needed to continue exactly where this strategy is, RNG included.

@@ -229,6 +229,7 @@ class RestartStrategy:
         self._last_large_evaluations = 0
         self._generation = 0
         self._finished_resets = 0
+        self._finished_flat = 0  # flat generations of the finished runs
         self._best_f = math.inf
         self._best_x: NDArray[np.float64] | None = None
         self.runs = []
@@ -264,6 +265,11 @@ class RestartStrategy:
     def n_resets(self) -> int:
         """Degeneracy-guard resets over all runs."""
         return self._finished_resets + self._inner.n_resets
+
+    @property
+    def n_flat_generations(self) -> int:
+        """Flat generations (the distribution was kept) over all runs."""
+        return getattr(self, "_finished_flat", 0) + self._inner.n_flat_generations
 
     @property
     def best_fitness(self) -> float:
@@ -440,6 +446,7 @@ class RestartStrategy:
         if kind == "large":
             self._large_restarts += 1
         self._finished_resets += self._inner.n_resets
+        self._finished_flat = getattr(self, "_finished_flat", 0) + self._inner.n_flat_generations
         start = self._mean0 if self.options["restart_from"] == "mean0" or self._best_x is None else self._best_x
         seed = int(self._rng.integers(2**63 - 1))
         self.restarts += 1

@@ -1,0 +1,115 @@
+"""Checks of the training environment that guard against silent misbehaviour (no ES math, no rollouts).
+
+* :func:`env_step_limit`: the TimeLimit the env already has, so that every episode has a bound;
+* :func:`check_env_spaces`: an env built elsewhere (a worker's) must have the model's spaces;
+* :func:`rebuild_differences`: what a fresh build from the gymnasium spec would lose of an env object
+  that was changed after ``gym.make`` (workers rebuild the env from its spec).
+"""
+
+from __future__ import annotations
+
+import math
+import numbers
+from typing import Any
+
+import gymnasium as gym
+from gymnasium.wrappers import TimeLimit
+from stable_baselines3.common.vec_env import VecEnv, VecEnvWrapper
+
+#: episode bound for an env without a TimeLimit when ``max_episode_steps`` is not given: a safety net
+#: that lets ``learn`` return, above the episodes of envs that bound themselves without a TimeLimit
+#: (Atari: 108000 frames, 27000 steps at frameskip 4)
+DEFAULT_MAX_EPISODE_STEPS = 100_000
+
+#: wrappers that exist only in the training process (SB3 adds them; workers do not rebuild them)
+_PROCESS_ONLY_WRAPPERS = ("Monitor",)
+
+
+def env_step_limit(env: VecEnv) -> int | None:
+    """The smallest ``max_episode_steps`` of the TimeLimit wrappers of the env's slots, or None.
+
+    None also when a single slot has no TimeLimit (its episodes are not bounded by the env).
+
+    :param env: a VecEnv, VecEnv wrappers (VecNormalize) allowed on top
+    """
+    while isinstance(env, VecEnvWrapper):
+        env = env.venv
+    try:
+        if not all(env.env_is_wrapped(TimeLimit)):
+            return None
+        limits = env.get_attr("_max_episode_steps")
+    except (AttributeError, NotImplementedError):
+        return None
+    valid = [int(v) for v in limits if isinstance(v, numbers.Integral) and v > 0]
+    return min(valid) if len(valid) == len(limits) else None
+
+
+def check_env_spaces(env: Any, observation_space: gym.Space, action_space: gym.Space, source: str) -> None:
+    """Raise a ValueError naming both spaces when ``env`` does not have the model's spaces.
+
+    :param env: a gymnasium env or VecEnv built from ``source``
+    :param observation_space: the model's observation space
+    :param action_space: the model's action space
+    :param source: how the env was built, for the message (e.g. ``"env_factory"``)
+    """
+    for kind, theirs, ours in (
+        ("observation", env.observation_space, observation_space),
+        ("action", env.action_space, action_space),
+    ):
+        if theirs != ours:
+            raise ValueError(
+                f"{source}'s {kind} space {theirs!r} differs from the model's {ours!r}: the env it builds must have "
+                "the training env's observation and action spaces"
+            )
+
+
+def _plain(value: Any) -> bool:
+    """A value compared between the env objects: a number, bool or string (no arrays, no state objects)."""
+    return isinstance(value, bool | str | numbers.Number)
+
+
+def _same(a: Any, b: Any) -> bool:
+    if all(isinstance(v, numbers.Number) and not isinstance(v, bool) for v in (a, b)):
+        if a == b:  # 10 and 10.0 are the same value
+            return True
+        return all(isinstance(v, numbers.Real) and math.isnan(v) for v in (a, b))  # so are two NaNs
+    return type(a) is type(b) and a == b
+
+
+def _wrapper_names(env: gym.Env) -> list[str]:
+    names = []
+    while isinstance(env, gym.Wrapper):
+        if type(env).__name__ not in _PROCESS_ONLY_WRAPPERS:
+            names.append(type(env).__name__)
+        env = env.env
+    return names
+
+
+def rebuild_differences(original: gym.Env, rebuilt: gym.Env, spec_kwargs: dict[str, Any] | None = None) -> list[str]:
+    """What differs between the training env object and a fresh build from its spec, as ``"name=value"`` texts.
+
+    Compared: the wrapper classes (SB3's Monitor left out), the env class, and the plain (number,
+    bool, string) attributes of the unwrapped envs that are public or named like a spec kwarg
+    (``g``, or ``_g`` for a kwarg ``g``). Attributes holding arrays or other objects are not compared.
+
+    :param original: a slot of the training env
+    :param rebuilt: the env a worker builds (``gym.make(spec)``)
+    :param spec_kwargs: the spec's kwargs (their private ``_name`` twins are compared too)
+    :return: one text per difference, empty when nothing detectable differs
+    """
+    differences = []
+    ours, theirs = _wrapper_names(original), _wrapper_names(rebuilt)
+    if ours != theirs:
+        differences.append(f"wrappers {ours} (fresh build: {theirs})")
+    a, b = original.unwrapped, rebuilt.unwrapped
+    if type(a) is not type(b):
+        return [*differences, f"env class {type(a).__name__} (fresh build: {type(b).__name__})"]
+    private = {f"_{k}" for k in spec_kwargs or {}}
+    values_a, values_b = vars(a), vars(b)
+    for name, value in values_b.items():
+        if (name.startswith("_") and name not in private) or name not in values_a:
+            continue
+        mine = values_a[name]
+        if _plain(value) and _plain(mine) and not _same(mine, value):
+            differences.append(f"{name}={mine!r} (fresh build: {name}={value!r})")
+    return differences
