@@ -97,9 +97,12 @@ def test_bound_truncates_exactly_whatever_the_slot_schedule(n_envs):
     env = DummyVecEnv([SeededLengthEnv] * n_envs)
     policy = LinearPolicy(env.observation_space, env.action_space)
     seeds = np.arange(1, 41).reshape(10, 4)
-    result = evaluate_candidates(env, policy, np.zeros((10, policy.n_params)), seeds, max_episode_steps=12)
+    candidates = np.zeros((10, policy.n_params))
+    result = evaluate_candidates(env, policy, candidates, seeds, record_episodes=True, max_episode_steps=12)
     expected = np.where(seeds % 3 == 0, 12, np.minimum(seeds % 17 + 1, 12))
     np.testing.assert_array_equal(result.lengths, expected)
+    cut = [info["TimeLimit.truncated"] for info, seed in zip(result.final_infos, seeds.ravel(), strict=True) if seed % 3 == 0]
+    assert all(cut) and len(cut) == 13  # what a TimeLimit would say
 
 
 @pytest.mark.timeout(40)
