@@ -127,6 +127,20 @@ def test_env_time_limit_is_used_without_a_warning():
     assert max(ep["l"] for ep in model.ep_info_buffer) == 9
 
 
+def test_env_step_limit_of_each_vec_env_kind():
+    from stable_baselines3.common.vec_env import SubprocVecEnv
+
+    from sb3_es.common.env_checks import env_step_limit
+
+    subproc = make_vec_env("CartPole-v1", n_envs=2, vec_env_cls=SubprocVecEnv, vec_env_kwargs=dict(start_method="fork"))
+    try:
+        assert env_step_limit(VecNormalize(subproc)) == 500
+    finally:
+        subproc.close()
+    assert env_step_limit(make_vec_env("CartPole-v1", n_envs=2, env_kwargs=dict(max_episode_steps=40))) == 40
+    assert env_step_limit(DummyVecEnv([_never_ending, lambda: gym.make("CartPole-v1")])) is None  # one slot unbounded
+
+
 @pytest.mark.parametrize("value", [0, -1, 2.5, "100", True])
 def test_bad_max_episode_steps(value):
     with pytest.raises((ValueError, TypeError), match=r"max_episode_steps must be an int >= 1 or None"):

@@ -14,7 +14,7 @@ from typing import Any
 
 import gymnasium as gym
 from gymnasium.wrappers import TimeLimit
-from stable_baselines3.common.vec_env import VecEnv, VecEnvWrapper
+from stable_baselines3.common.vec_env import DummyVecEnv, VecEnv, VecEnvWrapper
 
 #: episode bound for an env without a TimeLimit when ``max_episode_steps`` is not given: a safety net
 #: that lets ``learn`` return, above the episodes of envs that bound themselves without a TimeLimit
@@ -25,23 +25,36 @@ DEFAULT_MAX_EPISODE_STEPS = 100_000
 _PROCESS_ONLY_WRAPPERS = ("Monitor",)
 
 
+def _time_limit(env: gym.Env) -> int | None:
+    """``max_episode_steps`` of the outermost TimeLimit around ``env`` (None without one)."""
+    while isinstance(env, gym.Wrapper):
+        if isinstance(env, TimeLimit):
+            return int(env._max_episode_steps)
+        env = env.env
+    return None
+
+
 def env_step_limit(env: VecEnv) -> int | None:
     """The smallest ``max_episode_steps`` of the TimeLimit wrappers of the env's slots, or None.
 
-    None also when a single slot has no TimeLimit (its episodes are not bounded by the env).
+    None also when a single slot has no TimeLimit (its episodes are not bounded by the env). The
+    slots of a DummyVecEnv are inspected directly; for other VecEnvs (their envs live elsewhere) the
+    slots' gymnasium specs are read (``spec.max_episode_steps``, which a TimeLimit sets).
 
-    :param env: a VecEnv, VecEnv wrappers (VecNormalize) allowed on top
+    :param env: a VecEnv, VecEnv wrappers (VecNormalize, ...) allowed on top
     """
     while isinstance(env, VecEnvWrapper):
         env = env.venv
-    try:
-        if not all(env.env_is_wrapped(TimeLimit)):
+    if isinstance(env, DummyVecEnv):
+        limits = [_time_limit(slot) for slot in env.envs]
+    else:
+        try:
+            specs = env.get_attr("spec")
+        except Exception:  # a VecEnv that cannot tell: no known bound
             return None
-        limits = env.get_attr("_max_episode_steps")
-    except (AttributeError, NotImplementedError):
-        return None
+        limits = [getattr(spec, "max_episode_steps", None) for spec in specs]
     valid = [int(v) for v in limits if isinstance(v, numbers.Integral) and v > 0]
-    return min(valid) if len(valid) == len(limits) else None
+    return min(valid) if valid and len(valid) == len(limits) else None
 
 
 def check_env_spaces(env: Any, observation_space: gym.Space, action_space: gym.Space, source: str) -> None:
