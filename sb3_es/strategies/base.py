@@ -218,9 +218,10 @@ class EvolutionStrategy:
         """Keep the distribution on a flat generation.
 
         Any selection among equal fitness values is arbitrary: the update would be a random walk
-        of the mean and of log(sigma) (the sigma drift of issue 10, item 19) that takes a policy
-        off a task it solves at a bounded maximum return. Keeping the distribution is the update's
-        expectation under random tie-breaking (to first order), without its noise. pycma stops on
+        of the mean and of log(sigma) (sigma drifts by orders of magnitude over many flat
+        generations) that takes a policy off a task it solves at a bounded maximum return. Keeping
+        the distribution is the update's expectation under random tie-breaking (to first order),
+        without its noise. pycma stops on
         flat fitness (its ``tolflatfitness`` termination criterion, cma 4.x) and Hansen's reference
         cmaes.m increases sigma to escape plateaus; here the strategy samples again from the same
         distribution, so a later non-flat generation continues exactly as the canonical algorithm.
