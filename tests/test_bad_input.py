@@ -369,3 +369,13 @@ def test_zoo_hook_still_patches_a_compatible_rl_zoo3(tmp_path):
     assert proc.returncode == 0, proc.stderr
     assert proc.stdout.split() == ["['cma_es',", "'csa_es',", "'sep_cma_es']", "True", "True"]
     assert proc.stderr == ""
+
+
+def test_flat_generation_count_survives_save_and_load(tmp_path):
+    model = CSAES("LinearPolicy", DummyVecEnv([ToyEnv]), population_size=4, seed=0, max_episode_steps=10)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        model.learn(60)
+    model.save(tmp_path / "m")
+    loaded = CSAES.load(tmp_path / "m")
+    assert loaded.strategy.n_flat_generations == model.strategy.n_flat_generations == 3
