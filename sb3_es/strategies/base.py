@@ -56,6 +56,15 @@ def resolve_population_size(population_size: int | str | None, n: int) -> int:
     return int(population_size)
 
 
+def pop_strategy_name(state: dict[str, Any], expected: str) -> dict[str, Any]:
+    """A copy of ``state`` without its "strategy" entry, which must name ``expected`` (ValueError otherwise)."""
+    state = dict(state)
+    name = state.pop("strategy", None)
+    if name != expected:
+        raise ValueError(f"state is of strategy {name!r}, cannot load it into {expected}")
+    return state
+
+
 class EvolutionStrategy:
     """(mu/mu_w, lambda)-ES with cumulative step-size adaptation; subclasses add covariance adaptation.
 
@@ -253,10 +262,7 @@ class EvolutionStrategy:
 
         :param state: the dict returned by ``get_state``
         """
-        state = dict(state)
-        name = state.pop("strategy", None)
-        if name != type(self).__name__:
-            raise ValueError(f"state is of strategy {name!r}, cannot load it into {type(self).__name__}")
+        state = pop_strategy_name(state, type(self).__name__)
         if "n" in self.__dict__ and state.get("n") != self.n:
             raise ValueError(f"state has n={state.get('n')}, this strategy has n={self.n}")
         rng_state = state.pop("rng_state")

@@ -52,7 +52,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from sb3_es.strategies.base import EvolutionStrategy, resolve_population_size
+from sb3_es.strategies.base import EvolutionStrategy, pop_strategy_name, resolve_population_size
 
 RESTART_REGIMES = ("ipop", "bipop")
 RESTART_FROM = ("mean0", "best")
@@ -351,10 +351,7 @@ class RestartStrategy:
 
         :param state: the dict returned by ``get_state``
         """
-        state = dict(state)
-        name = state.pop("strategy", None)
-        if name != type(self).__name__:
-            raise ValueError(f"state is of strategy {name!r}, cannot load it into {type(self).__name__}")
+        state = pop_strategy_name(state, type(self).__name__)
         inner_name = state.pop("inner_strategy", None)
         if inner_name != self.strategy_class.__name__:
             raise ValueError(f"state restarts {inner_name!r}, this RestartStrategy restarts {self.strategy_class.__name__}")
