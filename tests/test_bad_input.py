@@ -134,7 +134,7 @@ def test_env_step_limit_of_each_vec_env_kind():
 
     subproc = make_vec_env("CartPole-v1", n_envs=2, vec_env_cls=SubprocVecEnv, vec_env_kwargs=dict(start_method="fork"))
     try:
-        assert env_step_limit(VecNormalize(subproc)) == 500
+        assert env_step_limit(VecNormalize(subproc)) is None  # not queried (the default bound applies, silently)
     finally:
         subproc.close()
     assert env_step_limit(make_vec_env("CartPole-v1", n_envs=2, env_kwargs=dict(max_episode_steps=40))) == 40

@@ -33,7 +33,7 @@ from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, TensorD
 from stable_baselines3.common.utils import configure_logger, safe_mean
 
 from sb3_es.common.callback_steps import CallbackSteps
-from sb3_es.common.env_checks import DEFAULT_MAX_EPISODE_STEPS, env_step_limit
+from sb3_es.common.env_checks import DEFAULT_MAX_EPISODE_STEPS, env_step_limit, local_slots
 from sb3_es.common.evaluation import RolloutResult, check_vec_env, evaluate_candidates, merge_obs_moments
 from sb3_es.common.hyperparameters import RUNTIME_SETTINGS, check_hyperparameters
 from sb3_es.common.serialization import STRATEGY_STATE_FILE, check_model_file, restore_strategy, save_model
@@ -446,6 +446,8 @@ class BaseES(BaseAlgorithm):
             return self.max_episode_steps if own is None else min(own, self.max_episode_steps)
         if own is not None:
             return own
+        if local_slots(self.env) is None:  # envs in other processes are not queried: the default, silently
+            return DEFAULT_MAX_EPISODE_STEPS
         warnings.warn(
             f"The training env has no TimeLimit: every episode is truncated after max_episode_steps="
             f"{DEFAULT_MAX_EPISODE_STEPS} steps (the default). Pass max_episode_steps=<int> to "

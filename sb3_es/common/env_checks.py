@@ -34,27 +34,31 @@ def _time_limit(env: gym.Env) -> int | None:
     return None
 
 
-def env_step_limit(env: VecEnv) -> int | None:
-    """The smallest ``max_episode_steps`` of the TimeLimit wrappers of the env's slots, or None.
+def local_slots(env: VecEnv) -> list[gym.Env] | None:
+    """The gymnasium envs of the slots when they live in this process (DummyVecEnv), else None.
 
-    None also when a single slot has no TimeLimit (its episodes are not bounded by the env). The
-    slots of a DummyVecEnv are inspected directly; for other VecEnvs (their envs live elsewhere) the
-    slots' gymnasium specs are read (``spec.max_episode_steps``, which a TimeLimit sets).
-
-    :param env: a VecEnv, VecEnv wrappers (VecNormalize, ...) allowed on top
+    Other VecEnvs (SubprocVecEnv, ...) are not queried: an attribute their envs cannot send back
+    (an unpicklable spec, a missing attribute) kills SubprocVecEnv's worker process.
     """
     while isinstance(env, VecEnvWrapper):
         env = env.venv
-    if isinstance(env, DummyVecEnv):
-        limits = [_time_limit(slot) for slot in env.envs]
-    else:
-        try:
-            specs = env.get_attr("spec")
-        except Exception:  # a VecEnv that cannot tell: no known bound
-            return None
-        limits = [getattr(spec, "max_episode_steps", None) for spec in specs]
-    valid = [int(v) for v in limits if isinstance(v, numbers.Integral) and v > 0]
-    return min(valid) if valid and len(valid) == len(limits) else None
+    return list(env.envs) if isinstance(env, DummyVecEnv) else None
+
+
+def env_step_limit(env: VecEnv) -> int | None:
+    """The smallest ``max_episode_steps`` of the TimeLimit wrappers of the env's slots, or None.
+
+    None also when a single slot has no TimeLimit, and when the slots do not live in this process
+    (:func:`local_slots`).
+
+    :param env: a VecEnv, VecEnv wrappers (VecNormalize, ...) allowed on top
+    """
+    slots = local_slots(env)
+    if not slots:
+        return None
+    limits = [_time_limit(slot) for slot in slots]
+    valid = [v for v in limits if v is not None and v > 0]
+    return min(valid) if len(valid) == len(limits) else None
 
 
 def check_env_spaces(env: Any, observation_space: gym.Space, action_space: gym.Space, source: str) -> None:
