@@ -38,7 +38,12 @@ SUPPORTED_FORMATS = (0, 1)
 #: JSON entries every state needs besides the strategy's own keys
 REQUIRED_EXTRA = ("episode_rng",)
 #: strategy state keys added after format 1 was written; a file without them loads with the fresh strategy's value
-OPTIONAL_STATE_KEYS = frozenset({"n_flat_generations", "_finished_flat", "inner.n_flat_generations"})
+#: keys a state may have or lack: counters added after format 0, and a full CMA-ES's pending background
+#: decomposition (present only while one is running), also inside a restart wrapper ("inner.")
+_PENDING = ("_pending_eigenvalues", "_pending_vectors")
+OPTIONAL_STATE_KEYS = frozenset(
+    {"n_flat_generations", "_finished_flat", "inner.n_flat_generations", *_PENDING, *(f"inner.{k}" for k in _PENDING)}
+)
 
 
 def resolve_save_path(path: Any) -> Any:
@@ -180,7 +185,7 @@ def check_state_keys(state: dict[str, Any], meta: dict[str, Any], expected: set[
     """
     extra = meta.get("extra", {})
     missing = sorted(expected - set(state) - OPTIONAL_STATE_KEYS) + [k for k in REQUIRED_EXTRA if k not in extra]
-    unknown = sorted(set(state) - expected)
+    unknown = sorted(set(state) - expected - OPTIONAL_STATE_KEYS)
     if missing or unknown:
         raise ValueError(
             f"{STRATEGY_STATE_FILE} does not match the strategy: missing keys {missing}, unknown keys {unknown}. "
