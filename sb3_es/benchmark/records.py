@@ -111,14 +111,14 @@ def commit(record_dir: Path, message: str, attempts: int = 12) -> bool:
     git = ["git", "-C", str(record_dir)]
     for attempt in range(attempts):
         add = subprocess.run([*git, "add", "--", str(record_dir)], capture_output=True, text=True)
-        done = add.returncode == 0 and subprocess.run(
-            [*git, "commit", "-q", "-m", message, "--only", "--", str(record_dir)], capture_output=True, text=True
-        )
-        if done and done.returncode == 0:
-            return True
-        status = subprocess.run([*git, "status", "--porcelain", "--", str(record_dir)], capture_output=True, text=True)
-        if add.returncode == 0 and status.returncode == 0 and not status.stdout.strip():
-            return False  # nothing to commit
+        if add.returncode == 0:
+            done = subprocess.run([*git, "commit", "-q", "-m", message, "--only", "--", str(record_dir)],
+                                  capture_output=True, text=True)  # fmt: skip
+            if done.returncode == 0:
+                return True
+            status = subprocess.run([*git, "status", "--porcelain", "--", str(record_dir)], capture_output=True, text=True)
+            if status.returncode == 0 and not status.stdout.strip():
+                return False  # nothing to commit
         time.sleep(min(5 * (attempt + 1), 30))
     print(f"warning: could not commit {record_dir} ({message}); it is left for the next commit", flush=True)
     return False

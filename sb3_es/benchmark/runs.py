@@ -266,7 +266,6 @@ def cmd_run(args: argparse.Namespace) -> int:
         for future in futures:
             future.cancel()
         _terminate_running()
-        pool.shutdown(wait=True, cancel_futures=True)
         return 130
     finally:
         pool.shutdown(wait=True, cancel_futures=True)
