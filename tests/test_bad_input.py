@@ -18,7 +18,7 @@ from stable_baselines3.common.logger import configure
 from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
 
 from sb3_es import CMAES, CSAES, SepCMAES
-from sb3_es.common import base_es
+from sb3_es.common import env_checks
 from sb3_es.common.env_checks import DEFAULT_MAX_EPISODE_STEPS
 from sb3_es.common.workers import WorkerError
 from sb3_es.policies import LinearPolicy
@@ -72,7 +72,7 @@ def test_default_episode_bound_is_used_with_a_warning():
 @pytest.mark.timeout(40)
 @pytest.mark.parametrize("n_workers", [1, 2])
 def test_env_without_time_limit_does_not_hang_learn(n_workers, monkeypatch):
-    monkeypatch.setattr(base_es, "DEFAULT_MAX_EPISODE_STEPS", 1000)  # the real default, 100000, takes longer
+    monkeypatch.setattr(env_checks, "DEFAULT_MAX_EPISODE_STEPS", 1000)  # the real default, 100000, takes longer
     env = DummyVecEnv([_never_ending, _never_ending])
     factory = _never_ending if n_workers > 1 else None
     model = CSAES("LinearPolicy", env, population_size=4, seed=0, n_workers=n_workers, env_factory=factory)

@@ -11,10 +11,7 @@ from __future__ import annotations
 import copy
 import io
 import math
-import numbers
-import os
 import pathlib
-import sys
 import time
 import warnings
 from collections import deque
@@ -30,29 +27,35 @@ from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.monitor import Monitor
 from stable_baselines3.common.running_mean_std import RunningMeanStd
 from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, TensorDict
-from stable_baselines3.common.utils import configure_logger, safe_mean
+from stable_baselines3.common.utils import configure_logger
 
 from sb3_es.common.callback_steps import CallbackSteps
-from sb3_es.common.env_checks import DEFAULT_MAX_EPISODE_STEPS, env_step_limit, local_slots
-from sb3_es.common.evaluation import RolloutResult, check_vec_env, evaluate_candidates, merge_obs_moments
-from sb3_es.common.hyperparameters import RUNTIME_SETTINGS, check_hyperparameters
+from sb3_es.common.env_checks import DEFAULT_MAX_EPISODE_STEPS, episode_step_bound
+from sb3_es.common.evaluation import RolloutResult, check_vec_env, evaluate_candidates
+from sb3_es.common.hyperparameters import (
+    RUNTIME_SETTINGS,
+    check_hyperparameters,
+    check_restarts,
+    checked_max_episode_steps,
+    warn_population_and_workers,
+    warn_unusual_hyperparameters,
+)
+from sb3_es.common.obs_statistics import (
+    drop_non_finite_obs,
+    obs_statistics_snapshot,
+    running_mean_std,
+    update_obs_statistics,
+)
 from sb3_es.common.serialization import STRATEGY_STATE_FILE, check_model_file, restore_strategy, save_model
+from sb3_es.common.training_logs import GenerationEpisodes, record_training_logs
 from sb3_es.common.vec_slots import ObsChain, slot_monitors
 from sb3_es.common.workers import WorkerSpec, make_env_factory, make_worker_pool
 from sb3_es.policies import LinearPolicy, MlpPolicy, check_spaces
-from sb3_es.strategies import EvolutionStrategy, RestartStrategy, check_restart_options
+from sb3_es.strategies import EvolutionStrategy, RestartStrategy
 
 SelfBaseES = TypeVar("SelfBaseES", bound="BaseES")
 
 __all__ = ["STRATEGY_STATE_FILE", "BaseES"]
-
-#: sigma0 outside this range is accepted with a warning (float32 policy weights lose a smaller step; a
-#: larger one gives weights of 1e4 and more)
-SIGMA0_WARN_RANGE = (1e-6, 1e4)
-#: population sizes / episodes per candidate above these are accepted with a warning (one generation
-#: of 10**7 candidates is ten million episodes and as many weight vectors in memory)
-POPULATION_WARN_SIZE = 10_000
-N_EVAL_EPISODES_WARN = 1_000
 
 
 @dataclass
@@ -141,18 +144,9 @@ class BaseES(BaseAlgorithm):
             worker_backend=worker_backend,
             env_factory=env_factory,
         )
-        if restart_kwargs is not None and not isinstance(restart_kwargs, dict):
-            raise TypeError(f"restart_kwargs must be a dict or None, got {restart_kwargs!r}")
-        if restarts is None:
-            if restart_kwargs:
-                raise ValueError(f"restart_kwargs {sorted(restart_kwargs)} need restarts='ipop' or 'bipop', got restarts=None")
-        else:
-            check_restart_options(restarts, restart_kwargs)
-        if not SIGMA0_WARN_RANGE[0] <= sigma0 <= SIGMA0_WARN_RANGE[1]:
-            warnings.warn(f"sigma0={sigma0!r} is outside {SIGMA0_WARN_RANGE}: the search will hardly move or blow up")
-        if n_eval_episodes > N_EVAL_EPISODES_WARN:
-            warnings.warn(f"n_eval_episodes={n_eval_episodes}: that many episodes per candidate (> {N_EVAL_EPISODES_WARN})")
-        max_episode_steps = _checked_max_episode_steps(max_episode_steps)
+        check_restarts(restarts, restart_kwargs)
+        warn_unusual_hyperparameters(sigma0, n_eval_episodes)
+        max_episode_steps = checked_max_episode_steps(max_episode_steps)
         super().__init__(
             policy=policy,
             env=env,
@@ -187,8 +181,7 @@ class BaseES(BaseAlgorithm):
         self.best_candidate_obs_rms: RunningMeanStd | None = None
         self._last_fitness: np.ndarray | None = None
         self._generation_start: _GenerationStart | None = None
-        self._pending_episodes: list[dict[str, Any]] = []  # Monitor episodes of the running generation
-        self._pending_successes: list[Any] = []  # info["is_success"] at the episode ends of the running generation
+        self._pending_episodes = GenerationEpisodes()  # Monitor episodes and successes of the running generation
         if _init_setup_model:
             self._setup_model()
 
@@ -214,28 +207,7 @@ class BaseES(BaseAlgorithm):
                 self.strategy_class, *strategy_args, **strategy_kwargs, regime=self.restarts, **self.restart_kwargs
             )
         self._episode_rng = np.random.default_rng(episode_seed)
-        self._check_worker_count()
-
-    def _check_worker_count(self) -> None:
-        """Warn on a huge population, on more workers than candidates (clamped) or than CPUs (processes)."""
-        population = self.strategy.population_size
-        if population > POPULATION_WARN_SIZE:
-            warnings.warn(
-                f"population_size={population}: that many episodes (x n_eval_episodes) and weight vectors "
-                f"per generation (> {POPULATION_WARN_SIZE})"
-            )
-        if self.n_workers > population and self.restarts is None:  # restarts can grow the population
-            warnings.warn(
-                f"n_workers={self.n_workers} is more than population_size={population}: "
-                f"only {population} workers are started (one candidate each)"
-            )
-        cpus = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
-        started = self.n_workers if self.restarts is not None else min(self.n_workers, population)
-        if self.worker_backend == "process" and started > cpus:
-            warnings.warn(
-                f"n_workers={started} worker processes on {cpus} CPUs: they will only "
-                "take turns (n_workers = number of CPUs is fastest)"
-            )
+        warn_population_and_workers(self.strategy.population_size, self.n_workers, self.restarts, self.worker_backend)
 
     def __getstate__(self) -> dict[str, Any]:
         """Pickle/deepcopy without the live worker pool (pipes, processes, Ray handles): a copy starts its own."""
@@ -244,7 +216,7 @@ class BaseES(BaseAlgorithm):
         return state
 
     def _excluded_save_params(self) -> list[str]:
-        private = ["strategy", "_worker_pool", "_generation_start", "_pending_episodes", "_pending_successes"]
+        private = ["strategy", "_worker_pool", "_generation_start", "_pending_episodes"]
         return [*super()._excluded_save_params(), *private, *RUNTIME_SETTINGS]
 
     def set_parameters(
@@ -336,7 +308,7 @@ class BaseES(BaseAlgorithm):
         start = self._generation_start = _GenerationStart(
             self.strategy.generation, self.strategy.rng_state, self._episode_rng.bit_generator.state, self.num_timesteps
         )
-        self._pending_episodes, self._pending_successes = [], []
+        self._pending_episodes.clear()
         try:
             return self._run_generation(callback)
         finally:
@@ -345,7 +317,7 @@ class BaseES(BaseAlgorithm):
                 self.strategy.rng_state = start.strategy_rng
                 self._episode_rng.bit_generator.state = start.episode_rng
                 self.num_timesteps = start.num_timesteps
-                self._pending_episodes, self._pending_successes = [], []
+                self._pending_episodes.clear()
 
     def _run_generation(self, callback: BaseCallback) -> bool:
         """Ask, evaluate, tell. Returns False when a callback stopped training.
@@ -357,7 +329,7 @@ class BaseES(BaseAlgorithm):
         assert self.env is not None
         candidates = self.strategy.ask()
         task_seeds = self._episode_rng.integers(0, 2**31 - 1, size=(len(candidates), self.n_eval_episodes))
-        obs_rms = self._obs_statistics_snapshot()  # frozen for the whole generation
+        obs_rms = obs_statistics_snapshot(self.get_vec_normalize_env())  # frozen for the whole generation
         callback.on_rollout_start()
         chain = ObsChain(self.env)
         steps = CallbackSteps(self, callback, self.env.num_envs, chain.monitors)
@@ -373,7 +345,7 @@ class BaseES(BaseAlgorithm):
         if steps.dropped:
             return False
         non_finite = self._drop_non_finite_obs(result)
-        self._update_obs_statistics(result)
+        update_obs_statistics(self.get_vec_normalize_env(), result)
         self._tell(candidates, result, obs_rms, non_finite)
         return not steps.stopped
 
@@ -402,13 +374,6 @@ class BaseES(BaseAlgorithm):
             pool, self._worker_pool = self._worker_pool, None
             pool.close()
 
-    def _obs_statistics_snapshot(self) -> tuple | None:
-        vec_normalize = self.get_vec_normalize_env()
-        if vec_normalize is None or not vec_normalize.norm_obs:
-            return None
-        rms = vec_normalize.obs_rms
-        return rms.mean.copy(), rms.var.copy(), rms.count
-
     def _replay_steps(self, result: RolloutResult, steps: CallbackSteps) -> None:
         """After a generation on workers: its ``on_step`` calls, as the in-process run makes them."""
         assert self.env is not None
@@ -419,59 +384,18 @@ class BaseES(BaseAlgorithm):
         steps.replay(result, monitors, add_episode=monitors is None and bool(base.env_is_wrapped(Monitor)[0]))
 
     def _record_episode_ends(self, infos: list[dict[str, Any]], dones: np.ndarray) -> None:
-        """As SB3's ``_update_info_buffer``, kept until the generation is told: a Monitor's ``info["episode"]``
-        and ``info["is_success"]`` at episode ends."""
-        if not dones.any():  # a Monitor reports its episode at the episode's last step only
-            return
-        for slot in np.flatnonzero(dones):
-            info = infos[slot]
-            episode = info.get("episode")
-            if episode is not None:
-                self._pending_episodes.append(episode)
-            success = info.get("is_success")
-            if success is not None:
-                self._pending_successes.append(success)
-
-    def _update_obs_statistics(self, result: RolloutResult) -> None:
-        """Merge the generation's observation moments into the training VecNormalize (if it is training)."""
-        vec_normalize = self.get_vec_normalize_env()
-        if vec_normalize is not None and vec_normalize.training and result.obs_moments is not None:
-            merge_obs_moments(vec_normalize.obs_rms, result.obs_moments)
+        """As SB3's ``_update_info_buffer``, kept until the generation is told (:class:`GenerationEpisodes`)."""
+        self._pending_episodes.record(infos, dones)
 
     def _episode_step_bound(self) -> int:
-        """Steps after which an episode is truncated: ``max_episode_steps`` and/or the env's own TimeLimit."""
+        """Steps after which an episode is truncated (:func:`~sb3_es.common.env_checks.episode_step_bound`)."""
         assert self.env is not None
-        own = env_step_limit(self.env)
-        if self.max_episode_steps is not None:
-            return self.max_episode_steps if own is None else min(own, self.max_episode_steps)
-        if own is not None:
-            return own
-        if local_slots(self.env) is None:  # envs in other processes are not queried: the default, silently
-            return DEFAULT_MAX_EPISODE_STEPS
-        warnings.warn(
-            f"The training env has no TimeLimit: every episode is truncated after max_episode_steps="
-            f"{DEFAULT_MAX_EPISODE_STEPS} steps (the default). Pass max_episode_steps=<int> to "
-            f"{type(self).__name__}, or wrap the env in gymnasium.wrappers.TimeLimit.",
-            UserWarning,
-            stacklevel=3,
-        )
-        return DEFAULT_MAX_EPISODE_STEPS
+        return episode_step_bound(self.env, self.max_episode_steps, type(self).__name__)
 
     def _drop_non_finite_obs(self, result: RolloutResult) -> np.ndarray | None:
-        """Remove the moments of episodes with a non-finite observation (NaN/inf propagate into their moments).
-
-        :return: per candidate, whether one of its episodes had one (None without observation moments)
-        """
-        if result.obs_moments is None:
-            return None
-        counts, means, variances = result.obs_moments
-        n_tasks = len(counts)
-        bad = ~(np.isfinite(means.reshape(n_tasks, -1)).all(axis=1) & np.isfinite(variances.reshape(n_tasks, -1)).all(axis=1))
-        bad &= counts > 0
-        n_bad = int(bad.sum())
-        if n_bad == 0:
-            return None
-        if self.n_non_finite_obs_episodes == 0:
+        """Keep episodes with a non-finite observation out of the statistics (warned once, counted)."""
+        bad, n_bad = drop_non_finite_obs(result)
+        if n_bad and self.n_non_finite_obs_episodes == 0:
             warnings.warn(
                 f"{n_bad} episode(s) of generation {self.strategy.generation} had a non-finite observation (NaN/inf): "
                 "they are kept out of the VecNormalize statistics and their candidates rank worst "
@@ -480,9 +404,7 @@ class BaseES(BaseAlgorithm):
                 stacklevel=3,
             )
         self.n_non_finite_obs_episodes += n_bad
-        counts = np.where(bad, 0, counts)
-        result.obs_moments = (counts, means, variances)
-        return bad.reshape(result.returns.shape).any(axis=1)
+        return bad
 
     def _tell(
         self, candidates: np.ndarray, result: RolloutResult, obs_rms: tuple | None, non_finite_obs: np.ndarray | None = None
@@ -497,48 +419,16 @@ class BaseES(BaseAlgorithm):
             if fitness[best] > self.best_fitness:
                 self.best_fitness = float(fitness[best])
                 self.best_candidate = candidates[best].copy()
-                self.best_candidate_obs_rms = _running_mean_std(obs_rms)
+                self.best_candidate_obs_rms = running_mean_std(obs_rms)
         self.policy.set_flat_parameters(self.strategy.mean)
-        # logged episodes: the Monitor's when there is one (what PPO logs), else the returns the ES saw
-        episodes = self._pending_episodes
-        if not episodes:
-            now = time.time()
-            pairs = zip(result.returns.ravel(), result.lengths.ravel(), strict=True)
-            episodes = [{"r": float(ret), "l": int(length), "t": now} for ret, length in pairs]
-        self.ep_info_buffer.extend(episodes)  # type: ignore[union-attr]
-        self.ep_success_buffer.extend(self._pending_successes)  # type: ignore[union-attr]
-        self._pending_episodes, self._pending_successes = [], []
+        self._pending_episodes.flush_into(self.ep_info_buffer, self.ep_success_buffer, result)  # type: ignore[arg-type]
         self._episode_num += result.returns.size
         self._last_fitness = fitness
 
     # ------------------------------------------------------------------ logging
     def dump_logs(self) -> None:
-        """Write the training log (rollout, train and time keys)."""
-        time_elapsed = max((time.time_ns() - self.start_time) / 1e9, sys.float_info.epsilon)
-        fps = int((self.num_timesteps - self._num_timesteps_at_start) / time_elapsed)
-        if self.ep_info_buffer:
-            self.logger.record("rollout/ep_rew_mean", safe_mean([ep["r"] for ep in self.ep_info_buffer]))
-            self.logger.record("rollout/ep_len_mean", safe_mean([ep["l"] for ep in self.ep_info_buffer]))
-        if self.ep_success_buffer:
-            self.logger.record("rollout/success_rate", safe_mean(self.ep_success_buffer))
-        fitness = self._last_fitness
-        if fitness is not None:
-            fitness = fitness[np.isfinite(fitness)]  # over the finite ones (NaN when there is none)
-            self.logger.record("train/fitness_mean", float(np.mean(fitness)) if fitness.size else math.nan)
-            self.logger.record("train/fitness_max", float(np.max(fitness)) if fitness.size else math.nan)
-            self.logger.record("train/fitness_std", float(np.std(fitness)) if fitness.size else math.nan)
-        self.logger.record("train/best_fitness", self.best_fitness)
-        self.logger.record("train/sigma", self.strategy.sigma)
-        self.logger.record("train/generation", self.strategy.generation)
-        self.logger.record("train/population_size", self.strategy.population_size)
-        self.logger.record("train/n_resets", self.strategy.n_resets)
-        self.logger.record("train/restarts", getattr(self.strategy, "restarts", 0))
-        self.logger.record("train/flat_generations", self.strategy.n_flat_generations)
-        self.logger.record("train/non_finite_obs_episodes", self.n_non_finite_obs_episodes)
-        self.logger.record("time/fps", fps)
-        self.logger.record("time/time_elapsed", int(time_elapsed), exclude="tensorboard")
-        self.logger.record("time/total_timesteps", self.num_timesteps, exclude="tensorboard")
-        self.logger.dump(step=self.num_timesteps)
+        """Write the training log (rollout, train and time keys, :mod:`sb3_es.common.training_logs`)."""
+        record_training_logs(self)
 
     # ------------------------------------------------------------------ best candidate
     def policy_from_weights(self, weights: np.ndarray) -> LinearPolicy:
@@ -618,24 +508,3 @@ class BaseES(BaseAlgorithm):
         model = super().load(path, env, device, custom_objects, print_system_info, force_reset, **kwargs)
         restore_strategy(model, state, meta)
         return model
-
-
-def _running_mean_std(moments: tuple | None) -> RunningMeanStd | None:
-    """A RunningMeanStd holding a snapshot ``(mean, var, count)`` (None stays None)."""
-    if moments is None:
-        return None
-    mean, var, count = moments
-    rms = RunningMeanStd(shape=np.shape(mean))
-    rms.mean, rms.var, rms.count = np.array(mean, copy=True), np.array(var, copy=True), count
-    return rms
-
-
-def _checked_max_episode_steps(value: Any) -> int | None:
-    """``max_episode_steps`` as an int >= 1 or None; TypeError/ValueError naming it otherwise."""
-    if value is None:
-        return None
-    if isinstance(value, bool) or not isinstance(value, numbers.Integral):
-        raise TypeError(f"max_episode_steps must be an int >= 1 or None, got {value!r}")
-    if value < 1:
-        raise ValueError(f"max_episode_steps must be an int >= 1 or None, got {value!r}")
-    return int(value)

@@ -1,6 +1,7 @@
 """Checks of the training environment that guard against silent misbehaviour (no ES math, no rollouts).
 
-* :func:`env_step_limit`: the TimeLimit the env already has, so that every episode has a bound;
+* :func:`env_step_limit`: the TimeLimit the env already has, and :func:`episode_step_bound`: the bound
+  every episode gets (that TimeLimit and/or ``max_episode_steps``, else a default with a warning);
 * :func:`check_env_spaces`: an env built elsewhere (a worker's) must have the model's spaces;
 * :func:`rebuild_differences`: what a fresh build from the gymnasium spec would lose of an env object
   that was changed after ``gym.make`` (workers rebuild the env from its spec).
@@ -10,6 +11,7 @@ from __future__ import annotations
 
 import math
 import numbers
+import warnings
 from typing import Any
 
 import gymnasium as gym
@@ -59,6 +61,33 @@ def env_step_limit(env: VecEnv) -> int | None:
     limits = [_time_limit(slot) for slot in slots]
     valid = [v for v in limits if v is not None and v > 0]
     return min(valid) if len(valid) == len(limits) else None
+
+
+def episode_step_bound(env: VecEnv, max_episode_steps: int | None, owner: str) -> int:
+    """Steps after which an episode is truncated: ``max_episode_steps`` and/or the env's own TimeLimit.
+
+    An env without a TimeLimit and no ``max_episode_steps`` gets :data:`DEFAULT_MAX_EPISODE_STEPS`, with a
+    warning when its slots live in this process (others are not queried: the default applies silently).
+
+    :param env: the training VecEnv
+    :param max_episode_steps: the algorithm's ``max_episode_steps`` (None: not given)
+    :param owner: the algorithm's class name, for the warning
+    """
+    own = env_step_limit(env)
+    if max_episode_steps is not None:
+        return max_episode_steps if own is None else min(own, max_episode_steps)
+    if own is not None:
+        return own
+    if local_slots(env) is None:
+        return DEFAULT_MAX_EPISODE_STEPS
+    warnings.warn(
+        f"The training env has no TimeLimit: every episode is truncated after max_episode_steps="
+        f"{DEFAULT_MAX_EPISODE_STEPS} steps (the default). Pass max_episode_steps=<int> to "
+        f"{owner}, or wrap the env in gymnasium.wrappers.TimeLimit.",
+        UserWarning,
+        stacklevel=4,
+    )
+    return DEFAULT_MAX_EPISODE_STEPS
 
 
 def check_env_spaces(env: Any, observation_space: gym.Space, action_space: gym.Space, source: str) -> None:

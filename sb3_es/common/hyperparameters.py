@@ -4,10 +4,21 @@ from __future__ import annotations
 
 import math
 import numbers
+import os
+import warnings
 from typing import Any
 
 from sb3_es.common.workers import WORKER_BACKENDS
-from sb3_es.strategies import resolve_population_size
+from sb3_es.strategies import check_restart_options, resolve_population_size
+
+#: sigma0 outside this range is accepted with a warning (float32 policy weights lose a smaller step; a
+#: larger one gives weights of 1e4 and more)
+SIGMA0_WARN_RANGE = (1e-6, 1e4)
+#: population sizes / episodes per candidate above these are accepted with a warning (one generation
+#: of 10**7 candidates is ten million episodes and as many weight vectors in memory)
+POPULATION_WARN_SIZE = 10_000
+N_EVAL_EPISODES_WARN = 1_000
+
 
 #: where and how to run, not what was learned: never saved (pass them to ``load`` again), with their defaults
 RUNTIME_SETTINGS: dict[str, Any] = {"n_workers": 1, "worker_backend": "process", "env_factory": None, "ray_address": None}
@@ -65,4 +76,68 @@ def check_strategy_agrees(strategy: Any, population_size: int | str, sigma0: flo
             f"sigma0={sigma0!r} disagrees with the saved strategy's sigma0 {strategy.sigma0!r} "
             f"(its step size has adapted to {strategy.sigma:.6g}). Load without sigma0 (or with the saved "
             "value) to continue, or train a new model."
+        )
+
+
+def checked_max_episode_steps(value: Any) -> int | None:
+    """``max_episode_steps`` as an int >= 1 or None; TypeError/ValueError naming it otherwise."""
+    if value is None:
+        return None
+    if isinstance(value, bool) or not isinstance(value, numbers.Integral):
+        raise TypeError(f"max_episode_steps must be an int >= 1 or None, got {value!r}")
+    if value < 1:
+        raise ValueError(f"max_episode_steps must be an int >= 1 or None, got {value!r}")
+    return int(value)
+
+
+def check_restarts(restarts: str | None, restart_kwargs: Any) -> None:
+    """Raise a ValueError/TypeError for a bad restart regime or options (options only with a regime)."""
+    if restart_kwargs is not None and not isinstance(restart_kwargs, dict):
+        raise TypeError(f"restart_kwargs must be a dict or None, got {restart_kwargs!r}")
+    if restarts is None:
+        if restart_kwargs:
+            raise ValueError(f"restart_kwargs {sorted(restart_kwargs)} need restarts='ipop' or 'bipop', got restarts=None")
+    else:
+        check_restart_options(restarts, restart_kwargs)
+
+
+def warn_unusual_hyperparameters(sigma0: float, n_eval_episodes: int) -> None:
+    """Warn on a ``sigma0`` outside :data:`SIGMA0_WARN_RANGE` and on more than :data:`N_EVAL_EPISODES_WARN` episodes."""
+    if not SIGMA0_WARN_RANGE[0] <= sigma0 <= SIGMA0_WARN_RANGE[1]:
+        warnings.warn(
+            f"sigma0={sigma0!r} is outside {SIGMA0_WARN_RANGE}: the search will hardly move or blow up", stacklevel=3
+        )
+    if n_eval_episodes > N_EVAL_EPISODES_WARN:
+        warnings.warn(
+            f"n_eval_episodes={n_eval_episodes}: that many episodes per candidate (> {N_EVAL_EPISODES_WARN})", stacklevel=3
+        )
+
+
+def warn_population_and_workers(population: int, n_workers: int, restarts: str | None, worker_backend: str) -> None:
+    """Warn on a huge population, on more workers than candidates (they are clamped) or than CPUs (processes).
+
+    :param population: the strategy's lambda
+    :param n_workers: workers asked for
+    :param restarts: the restart regime (restarts can grow the population: no clamping then)
+    :param worker_backend: ``"process"`` or ``"ray"`` (only processes compete for this machine's CPUs)
+    """
+    if population > POPULATION_WARN_SIZE:
+        warnings.warn(
+            f"population_size={population}: that many episodes (x n_eval_episodes) and weight vectors "
+            f"per generation (> {POPULATION_WARN_SIZE})",
+            stacklevel=3,
+        )
+    if n_workers > population and restarts is None:
+        warnings.warn(
+            f"n_workers={n_workers} is more than population_size={population}: "
+            f"only {population} workers are started (one candidate each)",
+            stacklevel=3,
+        )
+    cpus = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
+    started = n_workers if restarts is not None else min(n_workers, population)
+    if worker_backend == "process" and started > cpus:
+        warnings.warn(
+            f"n_workers={started} worker processes on {cpus} CPUs: they will only "
+            "take turns (n_workers = number of CPUs is fastest)",
+            stacklevel=3,
         )
