@@ -7,6 +7,7 @@ import io
 import json
 import os
 import pathlib
+import signal
 import subprocess
 import sys
 import textwrap
@@ -145,6 +146,31 @@ def test_save_after_an_interrupted_generation_resumes_exactly(how, n_workers, tm
     # continuing the interrupted model itself (no save) is exact too
     model.learn(total - model.num_timesteps, reset_num_timesteps=False)
     np.testing.assert_array_equal(model.strategy.mean, reference.strategy.mean)
+
+
+def test_ctrl_c_inside_tell_finishes_the_update_then_stops(tmp_path):
+    """SIGINT while the strategy updates (between the mean and the covariance update) must not leave a
+    half-updated strategy: the update ends, then learn raises KeyboardInterrupt, and training resumes exactly."""
+    total = 2400
+    reference = SepCMAES("LinearPolicy", _normalized(), population_size=4, seed=7)
+    reference.learn(total)
+    model = SepCMAES("LinearPolicy", _normalized(), population_size=4, seed=7)
+    adapt_shape = model.strategy._adapt_shape
+
+    def interrupted_adapt_shape(*args):
+        if model.strategy.generation == 1:
+            os.kill(os.getpid(), signal.SIGINT)  # the default handler raises KeyboardInterrupt at once
+        return adapt_shape(*args)
+
+    model.strategy._adapt_shape = interrupted_adapt_shape
+    with pytest.raises(KeyboardInterrupt):
+        model.learn(total)
+    assert model.strategy.generation == 2 and model.num_timesteps == 1600  # the second generation was completed
+    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
+    del model.strategy._adapt_shape
+    model.save(tmp_path / "model")
+    model.get_env().save(str(tmp_path / "vecnormalize.pkl"))
+    _resume_and_compare(SepCMAES, tmp_path / "model.zip", tmp_path / "vecnormalize.pkl", reference, 1, total)
 
 
 # ---------------------------------------------------------------------------------------------- archives

@@ -40,6 +40,7 @@ from sb3_es.common.hyperparameters import (
     warn_population_and_workers,
     warn_unusual_hyperparameters,
 )
+from sb3_es.common.lifecycle import deferred_interrupt
 from sb3_es.common.obs_statistics import (
     drop_non_finite_obs,
     obs_statistics_snapshot,
@@ -346,7 +347,8 @@ class BaseES(BaseAlgorithm):
             return False
         non_finite = self._drop_non_finite_obs(result)
         update_obs_statistics(self.get_vec_normalize_env(), result)
-        self._tell(candidates, result, obs_rms, non_finite)
+        with deferred_interrupt():  # Ctrl-C inside tell would leave a half-updated strategy
+            self._tell(candidates, result, obs_rms, non_finite)
         return not steps.stopped
 
     # ------------------------------------------------------------------ workers

@@ -7,6 +7,8 @@ Helpers for :mod:`sb3_es.common.workers` (no evaluation logic here):
   threads, or any other thread, can deadlock or crash the child);
 - :func:`die_with_parent` and the registry of parent pipe ends: a worker exits when its parent dies,
   even by SIGKILL;
+- :func:`deferred_interrupt`: Ctrl-C (SIGINT) during a block that must not stop halfway (a strategy's
+  ``tell`` and the model's bookkeeping after it) is raised when the block ends;
 - :func:`init_ray` / :func:`release_ray`: a Ray instance that sb3-es starts binds to 127.0.0.1 only,
   has no dashboard and is shut down when the last pool using it closes; an address with nothing
   listening fails within :data:`RAY_CONNECT_TIMEOUT` seconds.
@@ -36,6 +38,29 @@ RAY_ACTOR_START_TIMEOUT = 120.0
 LOOPBACK = ("127.0.0.1", "::1", "localhost")
 
 _PR_SET_PDEATHSIG = 1  # from <linux/prctl.h>
+
+
+@contextlib.contextmanager
+def deferred_interrupt() -> Iterator[None]:
+    """Run the block to its end even when SIGINT arrives; its KeyboardInterrupt is raised afterwards.
+
+    Only where Python raises KeyboardInterrupt for SIGINT (the main thread, Python's default handler
+    installed); elsewhere the block runs as it is. An exception of the block itself wins over the deferred
+    KeyboardInterrupt.
+    """
+    if threading.current_thread() is not threading.main_thread() or signal.getsignal(signal.SIGINT) is not (
+        signal.default_int_handler
+    ):
+        yield
+        return
+    received: list[int] = []
+    previous = signal.signal(signal.SIGINT, lambda signum, frame: received.append(signum))
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, previous)
+    if received:
+        raise KeyboardInterrupt
 
 
 # ---------------------------------------------------------------------------------------------- start method
