@@ -31,6 +31,9 @@ atari:
   population_size: 128
   n_envs: 8
   normalize: "dict(norm_obs=True, norm_reward=False)"
+  # ALE v5 ends an episode itself after 108000 frames (27000 steps at frameskip 4) but has no TimeLimit:
+  # the same bound, stated, so that sb3-es does not warn about an unbounded env
+  max_episode_steps: 27000
   env_kwargs:
     obs_type: 'ram'
     frameskip: 4
@@ -218,6 +221,7 @@ ALE/Atlantis-v5:
   population_size: 128
   n_envs: 8
   normalize: "dict(norm_obs=True, norm_reward=False)"
+  max_episode_steps: 27000
   env_kwargs:
     obs_type: 'ram'
     frameskip: 4
@@ -234,6 +238,7 @@ ALE/BeamRider-v5:
   population_size: 128
   n_envs: 8
   normalize: "dict(norm_obs=True, norm_reward=False)"
+  max_episode_steps: 27000
   env_kwargs:
     obs_type: 'ram'
     frameskip: 4
@@ -250,6 +255,7 @@ ALE/Boxing-v5:
   population_size: 128
   n_envs: 8
   normalize: "dict(norm_obs=True, norm_reward=False)"
+  max_episode_steps: 27000
   env_kwargs:
     obs_type: 'ram'
     frameskip: 4
@@ -266,6 +272,7 @@ ALE/CrazyClimber-v5:
   population_size: 128
   n_envs: 8
   normalize: "dict(norm_obs=True, norm_reward=False)"
+  max_episode_steps: 27000
   env_kwargs:
     obs_type: 'ram'
     frameskip: 4
@@ -282,6 +289,7 @@ ALE/Enduro-v5:
   population_size: 128
   n_envs: 8
   normalize: "dict(norm_obs=True, norm_reward=False)"
+  max_episode_steps: 27000
   env_kwargs:
     obs_type: 'ram'
     frameskip: 4
@@ -298,6 +306,7 @@ ALE/Pong-v5:
   population_size: 128
   n_envs: 8
   normalize: "dict(norm_obs=True, norm_reward=False)"
+  max_episode_steps: 27000
   env_kwargs:
     obs_type: 'ram'
     frameskip: 4
@@ -314,6 +323,7 @@ ALE/Qbert-v5:
   population_size: 128
   n_envs: 8
   normalize: "dict(norm_obs=True, norm_reward=False)"
+  max_episode_steps: 27000
   env_kwargs:
     obs_type: 'ram'
     frameskip: 4
@@ -330,6 +340,7 @@ ALE/Seaquest-v5:
   population_size: 128
   n_envs: 8
   normalize: "dict(norm_obs=True, norm_reward=False)"
+  max_episode_steps: 27000
   env_kwargs:
     obs_type: 'ram'
     frameskip: 4
@@ -346,6 +357,7 @@ ALE/SpaceInvaders-v5:
   population_size: 128
   n_envs: 8
   normalize: "dict(norm_obs=True, norm_reward=False)"
+  max_episode_steps: 27000
   env_kwargs:
     obs_type: 'ram'
     frameskip: 4

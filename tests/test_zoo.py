@@ -360,6 +360,21 @@ def test_paper_budgets_and_offsets():
     assert params["ALE/Pong-v5"]["env_kwargs"] == {"obs_type": "ram", "frameskip": 4, "repeat_action_probability": 0.0}
 
 
+def test_atari_entries_state_the_games_own_episode_bound():
+    """ALE v5 has no TimeLimit but ends episodes after max_num_frames_per_episode frames: the YAML says so, so that
+    training neither warns about an unbounded env nor cuts episodes shorter than the game does."""
+    pytest.importorskip("ale_py")
+    import ale_py
+
+    gym.register_envs(ale_py)
+    for algo, env_id, params in _entries():
+        if env_id == "atari" or env_id.startswith("ALE/"):
+            spec = gym.spec("ALE/Pong-v5" if env_id == "atari" else env_id)
+            assert spec.max_episode_steps is None
+            frames = spec.kwargs["max_num_frames_per_episode"]
+            assert params["max_episode_steps"] == frames // params["env_kwargs"]["frameskip"] == 27000, (algo, env_id)
+
+
 def test_ram_wrapper_scales_and_refuses_pixels():
     pytest.importorskip("ale_py")
     import ale_py
