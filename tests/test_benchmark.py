@@ -81,6 +81,10 @@ def test_run_then_report(tmp_path, capsys):
     assert (out / "curves_CartPole-v1.png").stat().st_size > 1000
     assert "CSA-ES" in (out / "README.md").read_text() and "reduced" in (out / "README.md").read_text()
     assert (out / "headline.md").read_text().startswith("| env | CSA-ES | paper | ARS-V1 | paper |")
+    status = (out / "README.md").read_text().split("## Campaign status: runs recorded")[1]
+    cartpole = next(line for line in status.splitlines() if line.startswith("| CartPole-v1 |"))
+    assert cartpole.startswith("| CartPole-v1 | 5e+05 | 2, ") and cartpole.endswith("h | - | - | 2, 0.0 h | - |")
+    assert "| Humanoid-v4 | 1e+07 | - | - | - | - | - |" in status and "| ALE/Pong-v5 |" in status
 
     # the report can be regenerated from the committed compact CSV alone
     before = (out / "summary.csv").read_text()
