@@ -86,6 +86,26 @@ def test_run_then_report(tmp_path, capsys):
     assert cartpole.startswith("| CartPole-v1 | 5e+05 | 2, ") and cartpole.endswith("h | - | - | 2, 0.0 h | - |")
     assert "| Humanoid-v4 | 1e+07 | - | - | - | - | - |" in status and "| ALE/Pong-v5 |" in status
 
+    # --update-docs rewrites only the generated blocks of the README and the algorithm pages
+    root = tmp_path / "repo"
+    (root / "docs").mkdir(parents=True)
+    (root / "README.md").write_text("# intro\n<!-- headline:start -->\nold table\n<!-- headline:end -->\nkept\n")
+    for algo in ("csa_es", "sep_cma_es", "cma_es"):
+        (root / "docs" / f"{algo}.md").write_text(f"# {algo}\n<!-- results:start -->\nold\n<!-- results:end -->\nend\n")
+    assert main(["report", "--record-dir", str(records), "--out", str(out), "--update-docs", str(root)]) == 0
+    readme = (root / "README.md").read_text()
+    assert readme.startswith("# intro\n<!-- headline:start -->\n| env | CSA-ES |") and readme.endswith("<!-- headline:end -->\nkept\n")
+    assert "old table" not in readme and (out / "headline.md").read_text() in readme
+    page = (root / "docs" / "csa_es.md").read_text()
+    assert "CartPole-v1" not in page and "no runs recorded yet" in page  # the runs above are at a reduced budget
+    assert page.endswith("<!-- results:end -->\nend\n") and "old" not in page
+    old_page = "# csa_es\n<!-- results:start -->\nold\n<!-- results:end -->\n"
+    (root / "docs" / "csa_es.md").write_text(old_page)
+    (root / "docs" / "cma_es.md").write_text("no markers\n")
+    with pytest.raises(ValueError, match=r"cma_es.md must contain exactly one '<!-- results:start -->'"):
+        main(["report", "--record-dir", str(records), "--out", str(out), "--update-docs", str(root)])
+    assert (root / "docs" / "csa_es.md").read_text() == old_page  # every file is checked before any is written
+
     # the report can be regenerated from the committed compact CSV alone
     before = (out / "summary.csv").read_text()
     (out / "summary.csv").unlink()

@@ -50,6 +50,8 @@ def main(argv: list[str] | None = None) -> int:
     report.add_argument("--record-dir", default=DEFAULT_RECORD_DIR, help="folder of the per-run records ('' for none)")
     report.add_argument("--log-folder", default=None, help="also report finished runs of this log folder not yet recorded")
     report.add_argument("--out", default="docs/results")
+    report.add_argument("--update-docs", default=None, metavar="ROOT",
+                        help="also rewrite the generated blocks of ROOT/README.md and ROOT/docs/<algo>.md (e.g. .)")
     report.add_argument("--regime", default=None,
                         help="add a 'regime' column with this value to summary.csv (docs/results/restarts)")  # fmt: skip
     args = parser.parse_args(argv)

@@ -16,6 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
+from sb3_es.benchmark.doc_blocks import update_docs
 from sb3_es.benchmark.paper import PAPER, PAPER_COLUMNS, PAPER_LABELS, paper_value
 from sb3_es.benchmark.records import parse_row, read_records, rows_from_run_folder
 
@@ -306,6 +307,10 @@ def cmd_report(args: argparse.Namespace) -> int:
         writer.writerows(summary)
     figures = plot_curves(rows, out)
     write_readme(summary, out, figures, None if args.regime else rows)  # a regime's folder: its rows alone
-    (out / "headline.md").write_text(headline_table(summary))
+    headline = headline_table(summary)
+    (out / "headline.md").write_text(headline)
+    if getattr(args, "update_docs", None):
+        written = update_docs(Path(args.update_docs), [r for r in summary if _at_paper_budget(r)], headline)
+        print("updated the generated blocks of " + ", ".join(str(p) for p in written))
     print(f"wrote {out / 'summary.csv'}, {evaluations_csv}, {out / 'README.md'} and {len(figures)} figures")
     return 0
