@@ -94,7 +94,8 @@ def test_run_then_report(tmp_path, capsys):
         (root / "docs" / f"{algo}.md").write_text(f"# {algo}\n<!-- results:start -->\nold\n<!-- results:end -->\nend\n")
     assert main(["report", "--record-dir", str(records), "--out", str(out), "--update-docs", str(root)]) == 0
     readme = (root / "README.md").read_text()
-    assert readme.startswith("# intro\n<!-- headline:start -->\n| env | CSA-ES |") and readme.endswith("<!-- headline:end -->\nkept\n")
+    assert readme.startswith("# intro\n<!-- headline:start -->\n| env | CSA-ES |")
+    assert readme.endswith("<!-- headline:end -->\nkept\n")
     assert "old table" not in readme and (out / "headline.md").read_text() in readme
     page = (root / "docs" / "csa_es.md").read_text()
     assert "CartPole-v1" not in page and "no runs recorded yet" in page  # the runs above are at a reduced budget
