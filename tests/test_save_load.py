@@ -163,10 +163,14 @@ def test_ctrl_c_inside_tell_finishes_the_update_then_stops(tmp_path):
         return adapt_shape(*args)
 
     model.strategy._adapt_shape = interrupted_adapt_shape
-    with pytest.raises(KeyboardInterrupt):
-        model.learn(total)
+    previous = signal.signal(signal.SIGINT, signal.default_int_handler)  # a background job starts with SIGINT ignored
+    try:
+        with pytest.raises(KeyboardInterrupt):
+            model.learn(total)
+    finally:
+        restored = signal.signal(signal.SIGINT, previous)
     assert model.strategy.generation == 2 and model.num_timesteps == 1600  # the second generation was completed
-    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
+    assert restored is signal.default_int_handler  # learn put the handler back
     del model.strategy._adapt_shape
     model.save(tmp_path / "model")
     model.get_env().save(str(tmp_path / "vecnormalize.pkl"))
