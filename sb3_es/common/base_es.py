@@ -330,7 +330,8 @@ class BaseES(BaseAlgorithm):
         assert self.env is not None
         candidates = self.strategy.ask()
         task_seeds = self._episode_rng.integers(0, 2**31 - 1, size=(len(candidates), self.n_eval_episodes))
-        obs_rms = obs_statistics_snapshot(self.get_vec_normalize_env())  # frozen for the whole generation
+        vec_normalize = self.get_vec_normalize_env()
+        obs_rms = obs_statistics_snapshot(vec_normalize)  # frozen for the whole generation
         callback.on_rollout_start()
         chain = ObsChain(self.env)
         steps = CallbackSteps(self, callback, self.env.num_envs, chain.monitors)
@@ -346,7 +347,7 @@ class BaseES(BaseAlgorithm):
         if steps.dropped:
             return False
         non_finite = self._drop_non_finite_obs(result)
-        update_obs_statistics(self.get_vec_normalize_env(), result)
+        update_obs_statistics(vec_normalize, result)
         with deferred_interrupt():  # Ctrl-C inside tell would leave a half-updated strategy
             self._tell(candidates, result, obs_rms, non_finite)
         return not steps.stopped
@@ -384,10 +385,6 @@ class BaseES(BaseAlgorithm):
         base = ObsChain(self.env).base
         monitors = slot_monitors(base)
         steps.replay(result, monitors, add_episode=monitors is None and bool(base.env_is_wrapped(Monitor)[0]))
-
-    def _record_episode_ends(self, infos: list[dict[str, Any]], dones: np.ndarray) -> None:
-        """As SB3's ``_update_info_buffer``, kept until the generation is told (:class:`GenerationEpisodes`)."""
-        self._pending_episodes.record(infos, dones)
 
     def _episode_step_bound(self) -> int:
         """Steps after which an episode is truncated (:func:`~sb3_es.common.env_checks.episode_step_bound`)."""

@@ -116,7 +116,7 @@ class CallbackSteps:
 
     def _call(self, new_obs: np.ndarray, rewards: np.ndarray, dones: np.ndarray, infos: list) -> bool:
         self.model.num_timesteps += self.n_envs
-        self.model._record_episode_ends(infos, dones)  # info["episode"], info["is_success"] (SB3's info buffer)
+        self.model._pending_episodes.record(infos, dones)  # info["episode"], info["is_success"] (SB3's info buffer)
         self.callback.update_locals({"new_obs": new_obs, "rewards": rewards, "dones": dones, "infos": infos})
         if self.callback.on_step():
             return True
@@ -161,7 +161,7 @@ class CallbackSteps:
                 new_obs[s] = result.first_obs[following] if following >= 0 else info["terminal_observation"]
             position += ends_per_call[call]
             self.model.num_timesteps += self.n_envs
-            self.model._record_episode_ends(infos, dones)
+            self.model._pending_episodes.record(infos, dones)
             self.callback.update_locals({"new_obs": new_obs, "rewards": rewards, "dones": dones, "infos": infos})
             if not self.callback.on_step():
                 self.stopped = True
