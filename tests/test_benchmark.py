@@ -169,3 +169,30 @@ def test_repository_does_not_ignore_the_records():
     if probe.returncode == 128:
         pytest.skip("not a git checkout")
     assert probe.returncode == 1  # 1: not ignored
+
+
+def test_restarts_table_lists_the_variants_beside_the_main_regime(tmp_path):
+    from sb3_es.benchmark.report import restarts_table
+
+    fields = ["env", "algo", "n_seeds", "max_return_best_candidate_mean", "max_return_best_candidate_std",
+              "paper_max_return", "regime"]  # fmt: skip
+
+    def write(path, rows):
+        path.parent.mkdir(parents=True, exist_ok=True)
+        with open(path, "w", newline="") as f:
+            writer = csv.DictWriter(f, fieldnames=fields)
+            writer.writeheader()
+            writer.writerows(dict(zip(fields, row, strict=True)) for row in rows)
+
+    main_csv = tmp_path / "restarts" / "summary.csv"
+    assert restarts_table([], main_csv) == []
+    write(tmp_path / "restarts" / "bipop" / "summary.csv", [("Swimmer-v4", "cma_es", 5, 340.0, 10.0, 315, "bipop")])
+    write(main_csv, [("Swimmer-v4", "cma_es", 5, 349.0, 19.0, 315, "ipop"),
+                     ("Pendulum-v1", "cma_es", 5, -704.0, 88.0, -668, "ipop")])
+    plain = [{"env": "Swimmer-v4", "algo": "cma_es", "max_return_best_candidate_mean": 333.0,
+              "max_return_best_candidate_std": 38.0}]  # fmt: skip
+    lines = [line for line in restarts_table(plain, main_csv) if line.startswith("| ") and "---" not in line][1:]
+    assert [line.split(" | ")[:3] for line in lines] == [
+        ["| Pendulum-v1", "CMA-ES", "ipop"], ["| Swimmer-v4", "CMA-ES", "ipop"],
+        ["| Swimmer-v4", "CMA-ES", "bipop"]]  # fmt: skip
+    assert lines[1].endswith("| 349 (19) | 333 (38) | 315 |") and lines[0].split(" | ")[5] == "-"

@@ -227,11 +227,19 @@ def campaign_table(rows: list[dict]) -> list[str]:
 
 
 def restarts_table(summary: list[dict], restarts_csv: Path) -> list[str]:
-    """README lines: the runs with restarts (``restarts/summary.csv``) beside the paper-faithful rows, if any."""
-    if not restarts_csv.exists():
+    """README lines: the runs with restarts beside the paper-faithful rows, if any.
+
+    The rows are those of ``restarts_csv`` (``restarts/summary.csv``), then those of the variants' reports in
+    its subfolders (e.g. ``restarts/bipop/summary.csv``), each row with its regime.
+    """
+    variants = sorted(restarts_csv.parent.glob(f"*/{restarts_csv.name}"))
+    rows = []
+    for path in [restarts_csv, *variants] if restarts_csv.exists() else variants:
+        with open(path) as f:
+            rows += list(csv.DictReader(f))
+    if not rows:
         return []
-    with open(restarts_csv) as f:
-        rows = list(csv.DictReader(f))
+    rows.sort(key=lambda r: (r["env"], r["algo"]))  # stable: per env and algo, the main regime first
     plain = {(r["env"], r["algo"]): r for r in summary}
     lines = ["", "## With restarts (beyond the paper)", "",
              "The same evaluation with `restarts` on (data in `restarts/`): the paper's "
