@@ -120,6 +120,17 @@ def flat(x):
     return np.zeros(len(x))
 
 
+@pytest.mark.parametrize("regime", ["ipop", "bipop"])
+def test_no_restart_once_the_target_fitness_is_reached(regime):
+    """A flat fitness at the target (a solved task with a capped return) keeps the run; short of the target it restarts."""
+    options = dict(regime=regime, seed=0, flat_fitness_generations=3)
+    for target, restarts in ((0.0, 0), (-1.0, 3)):
+        es = RestartStrategy(SepCMAStrategy, 4, 1.0, population_size=5, target_fitness=target, max_restarts=3, **options)
+        minimize(es, flat, 2_000, target=-1)
+        assert es.restarts >= restarts if restarts else es.restarts == 0
+        assert es.runs[0]["stop"] == (None if target == 0.0 else "flat_fitness")
+
+
 def test_ipop_population_schedule_and_flat_fitness_criterion():
     es = RestartStrategy(CSAStrategy, 4, 1.0, population_size=5, seed=0, flat_fitness_generations=3, max_restarts=4)
     minimize(es, flat, 10_000, target=-1)
@@ -271,6 +282,8 @@ def test_state_of_other_strategies_is_refused():
         ("ipop", {"flat_fitness_tolerance": -1.0}, ValueError, "flat_fitness_tolerance"),
         ("ipop", {"min_sigma_ratio": math.nan}, ValueError, "min_sigma_ratio"),
         ("ipop", {"restart_on_degeneracy": 1}, TypeError, "restart_on_degeneracy"),
+        ("ipop", {"target_fitness": math.inf}, ValueError, "target_fitness must be None"),
+        ("bipop", {"target_fitness": "0"}, ValueError, "target_fitness must be None"),
         ("ipop", {"patience": 3}, TypeError, r"unknown restart option\(s\) \['patience'\]; allowed"),
     ],
 )
@@ -395,6 +408,24 @@ def test_restarts_on_two_workers_match_in_process():
     assert a.num_timesteps == b.num_timesteps and a.best_fitness == b.best_fitness
 
 
+def test_target_return_keeps_a_solved_cartpole_run(tmp_path):
+    """On CartPole every candidate earns 500 once solved: the flat fitness restarts the run unless target_return is
+    set; with it the solved run goes on, and the target survives save/load."""
+    from sb3_es import CSAES
+
+    runs = {}
+    for target in (None, 500):
+        kwargs = dict(flat_fitness_generations=3) | ({} if target is None else dict(target_return=target))
+        model = CSAES("LinearPolicy", "CartPole-v1", population_size=4, seed=0, restarts="ipop", restart_kwargs=kwargs)
+        model.learn(30_000)
+        assert model.best_fitness == 500
+        runs[target] = [run["stop"] for run in model.strategy.runs]
+    assert runs[None][0] == "flat_fitness" and runs[500] == [None]
+    model.save(tmp_path / "model")
+    loaded = CSAES.load(tmp_path / "model")
+    assert loaded.strategy.options["target_fitness"] == -500.0 and loaded.restart_kwargs == dict(kwargs)
+
+
 def test_restart_model_refuses_a_plain_state(tmp_path):
     from sb3_es import CSAES
 
@@ -414,6 +445,8 @@ def test_restart_model_refuses_a_plain_state(tmp_path):
         (dict(restart_kwargs=dict(max_restarts=3)), ValueError, r"restart_kwargs \['max_restarts'\] need restarts="),
         (dict(restarts="bipop", restart_kwargs=dict(G=3)), TypeError, r"unknown restart option\(s\) \['G'\]"),
         (dict(restarts="ipop", restart_kwargs="dict(restart_from='best')"), TypeError, "restart_kwargs must be a dict"),
+        (dict(restarts="ipop", restart_kwargs=dict(target_fitness=-500)), TypeError, "takes target_return"),
+        (dict(restarts="ipop", restart_kwargs=dict(target_return=math.nan)), ValueError, "target_return must be None"),
     ],
 )
 def test_bad_restart_arguments_fail_before_the_env_is_built(kwargs, error, match):

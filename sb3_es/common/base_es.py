@@ -37,6 +37,7 @@ from sb3_es.common.hyperparameters import (
     check_hyperparameters,
     check_restarts,
     checked_max_episode_steps,
+    strategy_restart_options,
     warn_population_and_workers,
     warn_unusual_hyperparameters,
 )
@@ -99,7 +100,9 @@ class BaseES(BaseAlgorithm):
         when a run stagnates, Auger & Hansen 2005) or ``"bipop"`` (Hansen 2009), see
         :class:`~sb3_es.strategies.RestartStrategy`
     :param restart_kwargs: options of the restarts (``restart_from``, ``max_restarts``,
-        ``stagnation_generations``, ... see :data:`~sb3_es.strategies.RESTART_OPTIONS`); only with ``restarts``
+        ``stagnation_generations``, ... see :data:`~sb3_es.strategies.RESTART_OPTIONS`), with ``target_return``
+        (no restart once a candidate's training fitness reached it, e.g. 500 on CartPole) in place of the
+        strategy's ``target_fitness``; only with ``restarts``
     :param max_episode_steps: truncate every episode after this many steps (as a TimeLimit would), in addition
         to the env's own TimeLimit; None (default): the env's TimeLimit, and for an env without one
         ``DEFAULT_MAX_EPISODE_STEPS`` (100000) with a warning, so that ``learn`` always returns
@@ -205,7 +208,8 @@ class BaseES(BaseAlgorithm):
             self.strategy = self.strategy_class(*strategy_args, **strategy_kwargs)  # type: ignore[arg-type]
         else:  # the first run is the strategy above; RestartStrategy replaces it when it stagnates
             self.strategy = RestartStrategy(
-                self.strategy_class, *strategy_args, **strategy_kwargs, regime=self.restarts, **self.restart_kwargs
+                self.strategy_class, *strategy_args, **strategy_kwargs, regime=self.restarts,
+                **strategy_restart_options(self.restart_kwargs),
             )
         self._episode_rng = np.random.default_rng(episode_seed)
         warn_population_and_workers(self.strategy.population_size, self.n_workers, self.restarts, self.worker_backend)

@@ -98,7 +98,29 @@ def check_restarts(restarts: str | None, restart_kwargs: Any) -> None:
         if restart_kwargs:
             raise ValueError(f"restart_kwargs {sorted(restart_kwargs)} need restarts='ipop' or 'bipop', got restarts=None")
     else:
-        check_restart_options(restarts, restart_kwargs)
+        check_restart_options(restarts, strategy_restart_options(restart_kwargs))
+
+
+def strategy_restart_options(restart_kwargs: dict[str, Any] | None) -> dict[str, Any]:
+    """The algorithms' ``restart_kwargs`` as options of :class:`~sb3_es.strategies.RestartStrategy`.
+
+    ``target_return`` (the training fitness at which restarts end, higher is better) becomes the strategy's
+    ``target_fitness`` (lower is better: its negation); the strategy's own name is refused, so that a target
+    is never given with the wrong sign.
+
+    :param restart_kwargs: the algorithm's ``restart_kwargs``
+    :return: a new dict for ``RestartStrategy``
+    """
+    options = dict(restart_kwargs or {})
+    if "target_fitness" in options:
+        raise TypeError("restart_kwargs takes target_return (a return, higher is better), not the strategy's target_fitness")
+    if "target_return" in options:
+        target = options.pop("target_return")
+        real = isinstance(target, numbers.Real) and not isinstance(target, bool)
+        if target is not None and not (real and math.isfinite(target)):
+            raise ValueError(f"target_return must be None (no target) or a finite float, got {target!r}")
+        options["target_fitness"] = None if target is None else -float(target)
+    return options
 
 
 def warn_unusual_hyperparameters(sigma0: float, n_eval_episodes: int) -> None:

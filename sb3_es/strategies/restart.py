@@ -37,6 +37,10 @@ short window CMA-ES solves 18/20 instead of 20/20, CSA-ES 0/20 instead of 6/20, 
 39% more evaluations). On noisy RL
 fitness the best-so-far is a maximum over noisy evaluations, which makes that effect stronger.
 
+With ``target_fitness`` set, no run is started once a fitness <= ``target_fitness`` has been told: the
+current run goes on (pycma's ``ftarget`` and Hansen (2009) end the restarts at the target; on RL tasks
+with a capped return, e.g. CartPole's 500, it keeps a solved run from restarting when its fitness is flat).
+
 A new run starts at ``mean0`` (``restart_from="mean0"``: the first run's mean, the paper's m0 = 0
 for policies) or at the best solution told so far (``restart_from="best"``), with a fresh sigma0.
 """
@@ -77,6 +81,7 @@ RESTART_OPTIONS: dict[str, Any] = {
     "flat_fitness_tolerance": DEFAULT_FLAT_FITNESS_TOLERANCE,
     "min_sigma_ratio": DEFAULT_MIN_SIGMA_RATIO,
     "restart_on_degeneracy": True,
+    "target_fitness": None,
 }
 
 _INNER = "inner."
@@ -130,6 +135,9 @@ def check_restart_options(regime: str, options: Mapping[str, Any] | None = None)
         value = merged[key]
         if not _is_real(value) or not (math.isfinite(value) and value >= 0):
             raise ValueError(f"{key} must be a finite float >= 0, got {value!r}")
+    target = merged["target_fitness"]
+    if target is not None and not (_is_real(target) and math.isfinite(target)):
+        raise ValueError(f"target_fitness must be None (no target) or a finite float, got {target!r}")
     if not isinstance(merged["restart_on_degeneracy"], bool):
         raise TypeError(f"restart_on_degeneracy must be a bool, got {merged['restart_on_degeneracy']!r}")
     merged["max_restarts"] = int(max_restarts)
@@ -163,6 +171,7 @@ class RestartStrategy:
     :param flat_fitness_tolerance: values are flat when max - min <= this
     :param min_sigma_ratio: a run ends when sigma < this times its initial sigma
     :param restart_on_degeneracy: a run ends when the inner strategy's degeneracy guard fires
+    :param target_fitness: no restart once a fitness <= this has been told (None: no target)
     """
 
     strategy_class: type[EvolutionStrategy]
@@ -196,6 +205,7 @@ class RestartStrategy:
         flat_fitness_tolerance: float = DEFAULT_FLAT_FITNESS_TOLERANCE,
         min_sigma_ratio: float = DEFAULT_MIN_SIGMA_RATIO,
         restart_on_degeneracy: bool = True,
+        target_fitness: float | None = None,
     ) -> None:
         if not (isinstance(strategy_class, type) and issubclass(strategy_class, EvolutionStrategy)):
             raise TypeError(f"strategy_class must be an EvolutionStrategy subclass, got {strategy_class!r}")
@@ -210,6 +220,7 @@ class RestartStrategy:
                 "flat_fitness_tolerance": flat_fitness_tolerance,
                 "min_sigma_ratio": min_sigma_ratio,
                 "restart_on_degeneracy": restart_on_degeneracy,
+                "target_fitness": target_fitness,
             },
         )
         self.strategy_class = strategy_class
@@ -404,6 +415,9 @@ class RestartStrategy:
         return full and self._within_tolerance(f) and self._within_tolerance(self._best_history)
 
     def _stop_reason(self, run: dict[str, Any], degenerate: bool, flat: bool) -> str | None:
+        target = self.options.get("target_fitness")  # absent from states saved before the option existed
+        if target is not None and self._best_f <= target:
+            return None  # the target is reached: the current run goes on
         if degenerate and self.options["restart_on_degeneracy"]:
             return "degeneracy"
         if self._inner.sigma < self.options["min_sigma_ratio"] * run["sigma0"]:
