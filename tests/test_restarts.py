@@ -188,6 +188,33 @@ def test_stagnation_and_sigma_collapse_criteria():
     assert es.runs[0]["stop"] == "sigma_collapse" and es.restarts == 1
 
 
+def test_median_stagnation_test_keeps_a_noisy_improving_run_and_ends_a_flat_one():
+    """One lucky early evaluation: the best-so-far test ends a run whose fitness still improves; Hansen (2009)'s
+    medians of the per-generation best and median do not. On flat noisy fitness both end the run."""
+
+    def noisy(slope, lucky_generation=2):
+        rng, generation = np.random.default_rng(0), itertools.count(1)
+
+        def f(x):
+            t = next(generation)
+            values = 100.0 - slope * t + rng.normal(0.0, 5.0, len(x))
+            if t == lucky_generation:
+                values[0] = -1000.0
+            return values
+
+        return f
+
+    stops = {}
+    for test, slope in itertools.product(("best", "median"), (1.0, 0.0)):
+        es = RestartStrategy(SepCMAStrategy, 3, 0.5, population_size=8, seed=0, stagnation_generations=10,
+                             stagnation_test=test)  # fmt: skip
+        minimize(es, noisy(slope), 8 * 60, target=-math.inf, until_restart=True)
+        stops[test, slope] = (es.runs[0]["stop"], es.runs[0]["generations"])
+    assert stops["best", 1.0] == ("stagnation", 12)  # the lucky value of generation 2, then 10 without improvement
+    assert stops["median", 1.0] == (None, 60)  # improving: never
+    assert stops["best", 0.0][0] == stops["median", 0.0][0] == "stagnation" and stops["median", 0.0][1] < 60
+
+
 @pytest.mark.parametrize("cls", ALL)
 def test_degeneracy_guard_condition_restarts(cls):
     def degenerate(es):
@@ -225,7 +252,7 @@ def test_restart_from(restart_from):
 
 
 # ---------------------------------------------------------------------------- state
-@pytest.mark.parametrize("regime", ["ipop", "bipop"])
+@pytest.mark.parametrize("regime", ["ipop", "bipop", "ipop-median"])
 @pytest.mark.parametrize("cls", ALL)
 def test_exact_resume_across_restarts(cls, regime):
     """Copies by state (at every generation) continue exactly as the original, through several restarts."""
@@ -245,7 +272,8 @@ def test_exact_resume_across_restarts(cls, regime):
             history.append(x)
         return es, history
 
-    options = dict(regime=regime, stagnation_generations=4, flat_fitness_generations=3)
+    regime, _, test = regime.partition("-")
+    options = dict(regime=regime, stagnation_generations=4, flat_fitness_generations=3, stagnation_test=test or "best")
     reference, expected = run(RestartStrategy(cls, 4, 1.0, population_size=4, seed=5, **options), 60)
     resumed, got = run(RestartStrategy(cls, 4, 1.0, population_size=4, seed=5, **options), 60, copies=True)
     assert reference.restarts >= 3
@@ -283,6 +311,7 @@ def test_state_of_other_strategies_is_refused():
         ("ipop", {"min_sigma_ratio": math.nan}, ValueError, "min_sigma_ratio"),
         ("ipop", {"restart_on_degeneracy": 1}, TypeError, "restart_on_degeneracy"),
         ("ipop", {"target_fitness": math.inf}, ValueError, "target_fitness must be None"),
+        ("ipop", {"stagnation_test": "mean"}, ValueError, r"stagnation_test must be one of \('best', 'median'\)"),
         ("bipop", {"target_fitness": "0"}, ValueError, "target_fitness must be None"),
         ("ipop", {"patience": 3}, TypeError, r"unknown restart option\(s\) \['patience'\]; allowed"),
     ],

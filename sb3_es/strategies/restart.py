@@ -24,7 +24,13 @@ A run ends (and the next starts) on the first of these criteria, all checked aft
 * ``"flat_fitness"``: the current population's fitness values, and the best fitness values of the
   last ``flat_fitness_generations`` generations, each lie within ``flat_fitness_tolerance`` (1e-11):
   pycma's ``tolfun``, Hansen (2009)'s TolHistFun with EqualFunValues;
-* ``"stagnation"``: the run's best-so-far fitness has not improved for ``stagnation_generations``;
+* ``"stagnation"``, with ``stagnation_test="best"`` (default): the run's best-so-far fitness has not
+  improved for ``stagnation_generations``; with ``stagnation_test="median"``: over the last
+  ``stagnation_generations`` generations, the median of the newest 30% of the per-generation best
+  fitness values is not better than the median of the oldest 30%, and the same holds for the
+  per-generation median fitness (the Stagnation criterion of Hansen (2009), on a fixed window). On
+  noisy fitness the best-so-far is one lucky evaluation that a run still improving in its median
+  need not beat for many generations; the median test ends only runs whose population stopped improving;
 * ``"budget"``: a BIPOP small run used its evaluations.
 
 The flat-fitness window defaults to 10 + ceil(30 n / lambda) generations for the run's lambda: the
@@ -82,7 +88,12 @@ RESTART_OPTIONS: dict[str, Any] = {
     "min_sigma_ratio": DEFAULT_MIN_SIGMA_RATIO,
     "restart_on_degeneracy": True,
     "target_fitness": None,
+    "stagnation_test": "best",
 }
+#: values of the ``stagnation_test`` option
+STAGNATION_TESTS = ("best", "median")
+#: Hansen (2009), Stagnation: the medians of the newest and of the oldest 30% of the window are compared
+STAGNATION_FRACTION = 0.3
 
 _INNER = "inner."
 
@@ -138,6 +149,8 @@ def check_restart_options(regime: str, options: Mapping[str, Any] | None = None)
     target = merged["target_fitness"]
     if target is not None and not (_is_real(target) and math.isfinite(target)):
         raise ValueError(f"target_fitness must be None (no target) or a finite float, got {target!r}")
+    if merged["stagnation_test"] not in STAGNATION_TESTS:
+        raise ValueError(f"stagnation_test must be one of {STAGNATION_TESTS}, got {merged['stagnation_test']!r}")
     if not isinstance(merged["restart_on_degeneracy"], bool):
         raise TypeError(f"restart_on_degeneracy must be a bool, got {merged['restart_on_degeneracy']!r}")
     merged["max_restarts"] = int(max_restarts)
@@ -172,6 +185,8 @@ class RestartStrategy:
     :param min_sigma_ratio: a run ends when sigma < this times its initial sigma
     :param restart_on_degeneracy: a run ends when the inner strategy's degeneracy guard fires
     :param target_fitness: no restart once a fitness <= this has been told (None: no target)
+    :param stagnation_test: ``"best"`` (no improvement of the run's best fitness) or ``"median"`` (Hansen
+        (2009)'s medians of the per-generation best and median fitness), over ``stagnation_generations``
     """
 
     strategy_class: type[EvolutionStrategy]
@@ -186,6 +201,7 @@ class RestartStrategy:
     _run_best_f: float
     _stagnant_generations: int
     _best_history: list[float]
+    _stagnation_history: list[tuple[float, float]]
 
     def __init__(
         self,
@@ -206,6 +222,7 @@ class RestartStrategy:
         min_sigma_ratio: float = DEFAULT_MIN_SIGMA_RATIO,
         restart_on_degeneracy: bool = True,
         target_fitness: float | None = None,
+        stagnation_test: str = "best",
     ) -> None:
         if not (isinstance(strategy_class, type) and issubclass(strategy_class, EvolutionStrategy)):
             raise TypeError(f"strategy_class must be an EvolutionStrategy subclass, got {strategy_class!r}")
@@ -221,6 +238,7 @@ class RestartStrategy:
                 "min_sigma_ratio": min_sigma_ratio,
                 "restart_on_degeneracy": restart_on_degeneracy,
                 "target_fitness": target_fitness,
+                "stagnation_test": stagnation_test,
             },
         )
         self.strategy_class = strategy_class
@@ -343,6 +361,9 @@ class RestartStrategy:
             self._stagnant_generations += 1
         self._best_history.append(float(f[best]))
         del self._best_history[: -self._window("flat_fitness_generations")]
+        if self.options.get("stagnation_test", "best") == "median":
+            self._stagnation_history.append((float(f[best]), float(np.median(f))))
+            del self._stagnation_history[: -self._window("stagnation_generations")]
         reason = self._stop_reason(run, inner.n_resets > resets_before, self._flat(f))
         if reason is not None:
             self._restart(reason)
@@ -424,11 +445,22 @@ class RestartStrategy:
             return "sigma_collapse"
         if flat:
             return "flat_fitness"
-        if self._stagnant_generations >= self._window("stagnation_generations"):
+        if self._stagnated():
             return "stagnation"
         if run["budget"] is not None and run["evaluations"] >= run["budget"]:
             return "budget"
         return None
+
+    def _stagnated(self) -> bool:
+        window = self._window("stagnation_generations")
+        if self.options.get("stagnation_test", "best") == "best":
+            return self._stagnant_generations >= window
+        history = np.asarray(self._stagnation_history, dtype=np.float64)
+        if len(history) < window:
+            return False
+        k = max(1, math.ceil(STAGNATION_FRACTION * window))
+        newest, oldest = np.median(history[-k:], axis=0), np.median(history[:k], axis=0)
+        return bool(np.all(newest >= oldest))  # lower is better: neither the best nor the median improved
 
     def _large_population_size(self, k: int) -> int:
         return max(2, round(self.base_population_size * self.options["population_factor"] ** k))
@@ -468,6 +500,7 @@ class RestartStrategy:
         self._run_best_f = math.inf
         self._stagnant_generations = 0
         self._best_history = []
+        self._stagnation_history = []
         self.runs.append(
             {
                 "kind": kind,
