@@ -422,6 +422,38 @@ def test_exact_resume_after_save_load_across_restarts(algo, regime, tmp_path):
     np.testing.assert_array_equal(resumed.get_env().obs_rms.mean, reference.get_env().obs_rms.mean)
 
 
+def test_a_model_saved_before_the_stagnation_history_existed_loads_and_resumes(tmp_path, monkeypatch):
+    """Files written by the version before ``stagnation_test`` lack the wrapper's ``_stagnation_history``."""
+    from stable_baselines3.common.env_util import make_vec_env
+
+    from sb3_es import CSAES
+    from sb3_es.strategies import RestartStrategy
+
+    kwargs = dict(population_size=4, seed=2, restarts="ipop", restart_kwargs=QUICK)
+    reference = CSAES("LinearPolicy", "Pendulum-v1", **kwargs)
+    reference.learn(2000)
+    reference.save(tmp_path / "model")
+    reference.learn(2000, reset_num_timesteps=False)
+
+    get_state = RestartStrategy.get_state
+
+    def old_get_state(self):  # the state without what this version added
+        state = {k: v for k, v in get_state(self).items() if k != "_stagnation_history"}
+        state["options"] = {k: v for k, v in state["options"].items() if k not in ("target_fitness", "stagnation_test")}
+        return state
+
+    monkeypatch.setattr(RestartStrategy, "get_state", old_get_state)
+    old = CSAES("LinearPolicy", "Pendulum-v1", **kwargs)
+    old.learn(2000)
+    old.save(tmp_path / "old")
+    monkeypatch.setattr(RestartStrategy, "get_state", get_state)
+    loaded = CSAES.load(tmp_path / "old", env=make_vec_env("Pendulum-v1", n_envs=1))
+    assert loaded.strategy.restarts >= 1
+    loaded.learn(2000, reset_num_timesteps=False)
+    np.testing.assert_array_equal(loaded.strategy.mean, reference.strategy.mean)
+    assert loaded.strategy.runs == reference.strategy.runs
+
+
 def test_restarts_on_two_workers_match_in_process():
     from sb3_es import SepCMAES
 

@@ -38,11 +38,19 @@ SUPPORTED_FORMATS = (0, 1)
 #: JSON entries every state needs besides the strategy's own keys
 REQUIRED_EXTRA = ("episode_rng",)
 #: strategy state keys added after format 1 was written; a file without them loads with the fresh strategy's value
-#: keys a state may have or lack: counters added after format 0, and a full CMA-ES's pending background
+#: keys a state may have or lack: counters added after format 0, the restart wrapper's stagnation history
+#: (added with ``stagnation_test``), and a full CMA-ES's pending background
 #: decomposition (present only while one is running), also inside a restart wrapper ("inner.")
 _PENDING = ("_pending_eigenvalues", "_pending_vectors")
 OPTIONAL_STATE_KEYS = frozenset(
-    {"n_flat_generations", "_finished_flat", "inner.n_flat_generations", *_PENDING, *(f"inner.{k}" for k in _PENDING)}
+    {
+        "n_flat_generations",
+        "_finished_flat",
+        "inner.n_flat_generations",
+        "_stagnation_history",
+        *_PENDING,
+        *(f"inner.{k}" for k in _PENDING),
+    }
 )
 
 
