@@ -30,7 +30,9 @@ A run ends (and the next starts) on the first of these criteria, all checked aft
   fitness values is not better than the median of the oldest 30%, and the same holds for the
   per-generation median fitness (the Stagnation criterion of Hansen (2009), on a fixed window). On
   noisy fitness the best-so-far is one lucky evaluation that a run still improving in its median
-  need not beat for many generations; the median test ends only runs whose population stopped improving;
+  need not beat for many generations; the median test is meant to end only runs whose population stopped
+  improving (on HalfCheetah-v4 it fired earlier than the best-so-far test: a slow run's median gains less
+  than the noise within a short window);
 * ``"budget"``: a BIPOP small run used its evaluations.
 
 The flat-fitness window defaults to 10 + ceil(30 n / lambda) generations for the run's lambda: the
