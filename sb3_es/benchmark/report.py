@@ -232,9 +232,9 @@ def restarts_table(summary: list[dict], restarts_csv: Path) -> list[str]:
     The rows are those of ``restarts_csv`` (``restarts/summary.csv``), then those of the variants' reports in
     its subfolders (e.g. ``restarts/bipop/summary.csv``), each row with its regime.
     """
-    variants = sorted(restarts_csv.parent.glob(f"*/{restarts_csv.name}"))
+    paths = [restarts_csv, *sorted(restarts_csv.parent.glob(f"*/{restarts_csv.name}"))]
     rows = []
-    for path in [restarts_csv, *variants] if restarts_csv.exists() else variants:
+    for path in (p for p in paths if p.exists()):
         with open(path) as f:
             rows += list(csv.DictReader(f))
     if not rows:

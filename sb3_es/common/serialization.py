@@ -37,10 +37,9 @@ FORMAT_VERSION = 1
 SUPPORTED_FORMATS = (0, 1)
 #: JSON entries every state needs besides the strategy's own keys
 REQUIRED_EXTRA = ("episode_rng",)
-#: strategy state keys added after format 1 was written; a file without them loads with the fresh strategy's value
-#: keys a state may have or lack: counters added after format 0, the restart wrapper's stagnation history
-#: (added with ``stagnation_test``), and a full CMA-ES's pending background
-#: decomposition (present only while one is running), also inside a restart wrapper ("inner.")
+#: keys a state may have or lack (a file without them loads with the fresh strategy's value): counters added after
+#: format 0, the restart wrapper's stagnation history (added with ``stagnation_test``), and a full CMA-ES's pending
+#: background decomposition (present only while one is running), also inside a restart wrapper ("inner.")
 _PENDING = ("_pending_eigenvalues", "_pending_vectors")
 OPTIONAL_STATE_KEYS = frozenset(
     {

@@ -363,7 +363,7 @@ class RestartStrategy:
             self._stagnant_generations += 1
         self._best_history.append(float(f[best]))
         del self._best_history[: -self._window("flat_fitness_generations")]
-        if self.options.get("stagnation_test", "best") == "median":
+        if self.options["stagnation_test"] == "median":
             self._stagnation_history.append((float(f[best]), float(np.median(f))))
             del self._stagnation_history[: -self._window("stagnation_generations")]
         reason = self._stop_reason(run, inner.n_resets > resets_before, self._flat(f))
@@ -400,6 +400,7 @@ class RestartStrategy:
         bit_generator = getattr(np.random, rng_state["bit_generator"])()
         bit_generator.state = rng_state
         self.__dict__.update(copy.deepcopy(state))
+        self.options = {**RESTART_OPTIONS, **self.options}  # a state saved before an option existed: its default
         self._rng = np.random.Generator(bit_generator)
         self._inner = inner
 
@@ -438,7 +439,7 @@ class RestartStrategy:
         return full and self._within_tolerance(f) and self._within_tolerance(self._best_history)
 
     def _stop_reason(self, run: dict[str, Any], degenerate: bool, flat: bool) -> str | None:
-        target = self.options.get("target_fitness")  # absent from states saved before the option existed
+        target = self.options["target_fitness"]
         if target is not None and self._best_f <= target:
             return None  # the target is reached: the current run goes on
         if degenerate and self.options["restart_on_degeneracy"]:
@@ -455,7 +456,7 @@ class RestartStrategy:
 
     def _stagnated(self) -> bool:
         window = self._window("stagnation_generations")
-        if self.options.get("stagnation_test", "best") == "best":
+        if self.options["stagnation_test"] == "best":
             return self._stagnant_generations >= window
         history = np.asarray(self._stagnation_history, dtype=np.float64)
         if len(history) < window:
