@@ -163,6 +163,23 @@ def test_alive_bonus_offset_changes_training_fitness_only():
     np.testing.assert_allclose(result.fitness(-1.0), [(5 + 12) / 2])
 
 
+def test_clip_reward_clips_training_fitness_only():
+    # Pendulum pays -(theta^2 + 0.1 thdot^2 + 0.001 u^2) per step, up to -16.3: clipped to [-1, 1], a 200-step
+    # episode's fitness is >= -200, while its true return (Monitor, ep_info_buffer) is not clipped
+    model = CSAES("LinearPolicy", "Pendulum-v1", population_size=4, clip_reward=1.0, seed=0)
+    model.learn(800)
+    returns = [ep["r"] for ep in model.ep_info_buffer]
+    assert model.strategy.generation == 1 and len(returns) == 4
+    assert min(returns) < -200 <= model._last_fitness.min()
+    unclipped = CSAES("LinearPolicy", "Pendulum-v1", population_size=4, seed=0)
+    unclipped.learn(800)
+    np.testing.assert_allclose(unclipped._last_fitness, returns)  # same seed: same episodes, fitness unclipped
+    assert not np.allclose(model._last_fitness, unclipped._last_fitness)
+    # clipped first, then the offset per step
+    result = RolloutResult(np.array([[-300.0]]), np.array([[100]]), None, clipped_returns=np.array([[-60.0]]))
+    np.testing.assert_allclose(result.fitness(-1.0), [-160.0])
+
+
 def test_same_seed_same_result_different_seed_different():
     def run(seed):
         model = CMAES("LinearPolicy", make_vec_env("CartPole-v1", n_envs=2), population_size=5, seed=seed)
@@ -335,6 +352,8 @@ def test_continuous_actions_stay_in_bounds():
         (dict(population_size=1), ValueError, "population_size"),
         (dict(n_eval_episodes=0), ValueError, "n_eval_episodes"),
         (dict(alive_bonus_offset="x"), TypeError, "alive_bonus_offset"),
+        (dict(clip_reward=0.0), ValueError, "clip_reward must be a finite float > 0 or None"),
+        (dict(clip_reward="1"), TypeError, "clip_reward"),
         (dict(policy_kwargs=dict(net_arch=[-1])), ValueError, "net_arch"),
     ],
 )

@@ -60,6 +60,16 @@ def test_same_result_with_one_or_two_workers(algo):
     np.testing.assert_array_equal(a[4], b[4])
 
 
+def test_clip_reward_same_fitness_with_one_or_two_workers():
+    fitness = []
+    for n_workers in (1, 2):
+        model = CSAES("LinearPolicy", _normalized(), population_size=6, seed=3, n_workers=n_workers, clip_reward=1.0)
+        model.learn(1200)  # one generation of 200-step episodes
+        fitness.append(model._last_fitness)
+    np.testing.assert_array_equal(fitness[0], fitness[1])
+    assert fitness[1].min() >= -200.0 > min(ep["r"] for ep in model.ep_info_buffer)  # clipped on the workers too
+
+
 def test_no_child_processes_remain_and_callbacks_see_every_step():
     recorder = PidRecorder()
     model = CSAES("LinearPolicy", make_vec_env("CartPole-v1", n_envs=2), population_size=4, seed=0, n_workers=2)

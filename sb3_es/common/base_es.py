@@ -82,6 +82,10 @@ class BaseES(BaseAlgorithm):
     :param alive_bonus_offset: added to the reward of every step for the *training fitness only*
         (e.g. -1 on Hopper/Walker2d/Ant and -5 on Humanoid removes the healthy bonus, as in ARS and
         the paper); logged returns and evaluations use the true return
+    :param clip_reward: clip the reward of every step to [-clip_reward, clip_reward] in the *training fitness
+        only* (before ``alive_bonus_offset``); None (default): no clipping. The paper's code uses 1.0 on
+        BipedalWalker-v3, where the -100 of a fall otherwise makes standing still the optimum the ES finds;
+        logged returns and evaluations use the true return
     :param policy_kwargs: keyword arguments for the policy (``net_arch``, ``bias``, ...)
     :param stats_window_size: window for the rollout logging averages (episodes)
     :param tensorboard_log: the log location for tensorboard (if None, no logging)
@@ -123,6 +127,7 @@ class BaseES(BaseAlgorithm):
         population_size: int | str = "default",
         n_eval_episodes: int = 1,
         alive_bonus_offset: float = 0.0,
+        clip_reward: float | None = None,
         policy_kwargs: dict[str, Any] | None = None,
         stats_window_size: int = 100,
         tensorboard_log: str | None = None,
@@ -144,6 +149,7 @@ class BaseES(BaseAlgorithm):
             population_size=population_size,
             n_eval_episodes=n_eval_episodes,
             alive_bonus_offset=alive_bonus_offset,
+            clip_reward=clip_reward,
             n_workers=n_workers,
             worker_backend=worker_backend,
             env_factory=env_factory,
@@ -167,6 +173,7 @@ class BaseES(BaseAlgorithm):
         self.population_size = population_size
         self.n_eval_episodes = int(n_eval_episodes)
         self.alive_bonus_offset = float(alive_bonus_offset)
+        self.clip_reward = None if clip_reward is None else float(clip_reward)
         self.n_workers = int(n_workers)
         self.worker_backend = worker_backend
         self.env_factory = env_factory
@@ -344,8 +351,9 @@ class BaseES(BaseAlgorithm):
             self._replay_steps(result, steps)
         else:
             result = evaluate_candidates(
-                self.env, self.policy, candidates, task_seeds, steps.vec_step, max_episode_steps=self._episode_bound
-            )
+                self.env, self.policy, candidates, task_seeds, steps.vec_step, max_episode_steps=self._episode_bound,
+                clip_reward=self.clip_reward,
+            )  # fmt: skip
             steps.finish(result.completed)
         callback.on_rollout_end()
         if steps.dropped:
@@ -368,6 +376,7 @@ class BaseES(BaseAlgorithm):
                 policy_kwargs=self.policy._get_constructor_parameters(),
                 wrappers=ObsChain(self.env).worker_wrappers(),
                 max_episode_steps=self._episode_bound,
+                clip_reward=self.clip_reward,
             )
             n_workers = self.n_workers
             if self.restarts is None:  # more would get no candidate (restarts can grow the population)

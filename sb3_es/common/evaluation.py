@@ -45,6 +45,8 @@ class RolloutResult:
     :param first_obs: per task its first observation as the policy sees it (only with ``record_episodes``)
     :param final_infos: per task the info dict of its last step, with ``terminal_observation`` and
         ``TimeLimit.truncated`` as SB3's VecEnvs add them (only with ``record_episodes``)
+    :param clipped_returns: (n_candidates, n_episodes) episode sums of the rewards clipped to
+        [-clip_reward, clip_reward] (only with ``clip_reward``)
     """
 
     returns: np.ndarray
@@ -54,6 +56,7 @@ class RolloutResult:
     stop_requested: bool = False
     first_obs: np.ndarray | None = None
     final_infos: list[dict] | None = None
+    clipped_returns: np.ndarray | None = None
 
     @property
     def n_steps(self) -> int:
@@ -61,8 +64,10 @@ class RolloutResult:
         return int(self.lengths.sum())
 
     def fitness(self, alive_bonus_offset: float = 0.0) -> np.ndarray:
-        """Training fitness per candidate: mean over episodes of return + alive_bonus_offset * length."""
-        return (self.returns + alive_bonus_offset * self.lengths).mean(axis=1)
+        """Training fitness per candidate: mean over episodes of return + alive_bonus_offset * length (the return
+        of the clipped rewards when the rollout clipped them)."""
+        returns = self.returns if self.clipped_returns is None else self.clipped_returns
+        return (returns + alive_bonus_offset * self.lengths).mean(axis=1)
 
 
 def check_vec_env(env: VecEnv) -> VecNormalize | None:
@@ -95,6 +100,27 @@ def _truncate_at_bound(
     return dones, _steps_to_bound(ep_length, active, max_episode_steps)
 
 
+class _ClippedReturns:
+    """Per-slot sums of the rewards clipped to [-clip, clip] and each finished task's total (nothing without a clip)."""
+
+    def __init__(self, clip: float | None, n_envs: int, n_tasks: int) -> None:
+        self.clip = clip
+        self.running = np.zeros(n_envs)
+        self.totals = None if clip is None else np.zeros(n_tasks)
+
+    def add(self, rewards: np.ndarray) -> None:
+        if self.clip is not None:
+            self.running += np.clip(rewards, -self.clip, self.clip)
+
+    def end(self, slot: int, task: int) -> None:
+        if self.totals is not None:
+            self.totals[task] = self.running[slot]
+        self.running[slot] = 0.0
+
+    def per_candidate(self, shape: tuple[int, int]) -> np.ndarray | None:
+        return None if self.totals is None else self.totals.reshape(shape)
+
+
 def evaluate_candidates(
     env: VecEnv,
     policy: LinearPolicy,
@@ -103,6 +129,7 @@ def evaluate_candidates(
     step_hook: StepHook | None = None,
     record_episodes: bool = False,
     max_episode_steps: int | None = None,
+    clip_reward: float | None = None,
 ) -> RolloutResult:
     """Run one episode per entry of ``task_seeds`` (shape (n_candidates, n_episodes)) for every candidate.
 
@@ -118,6 +145,8 @@ def evaluate_candidates(
     :param record_episodes: also return every task's first observation and last info dict
     :param max_episode_steps: an episode that has not ended after this many steps is truncated (as by a
         TimeLimit; its last observation is not counted in the moments); None: no bound but the env's own
+    :param clip_reward: also sum every episode's rewards clipped to [-clip_reward, clip_reward]
+        (``clipped_returns``); None: not
     :return: returns, lengths and observation moments per task
     """
     task_seeds = np.asarray(task_seeds)
@@ -131,6 +160,7 @@ def evaluate_candidates(
     n_tasks, n_envs = n_candidates * n_episodes, env.num_envs
     flat_seeds = task_seeds.reshape(-1)
     returns = np.zeros(n_tasks)
+    clipped = _ClippedReturns(clip_reward, n_envs, n_tasks)
     lengths = np.zeros(n_tasks, dtype=np.int64)
     obs_dim = int(np.prod(vec_normalize.observation_space.shape)) if track else 0  # type: ignore[union-attr]
     sums = np.zeros((n_tasks, obs_dim)) if track else None
@@ -184,6 +214,7 @@ def evaluate_candidates(
         rewards, dones, infos = slots.step(actions, raw_obs, active)
         obs = raw_obs if identity else chain.observe(raw_obs)
         ep_return += rewards
+        clipped.add(rewards)
         ep_length += 1
         if horizon > 0 and (horizon := horizon - 1) == 0:
             dones, horizon = _truncate_at_bound(dones, slots.truncated, active, ep_length, max_episode_steps)  # type: ignore[arg-type]
@@ -198,6 +229,7 @@ def evaluate_candidates(
             for slot in np.flatnonzero(dones & active):
                 task = slot_task[slot]
                 returns[task] = ep_return[slot]
+                clipped.end(slot, task)
                 lengths[task] = ep_length[slot]
                 info = infos[slot]
                 info["TimeLimit.truncated"] = bool(slots.truncated[slot])
@@ -220,7 +252,10 @@ def evaluate_candidates(
         shape = vec_normalize.observation_space.shape  # type: ignore[union-attr]
         moments = (counts, means.reshape(-1, *shape), variances.reshape(-1, *shape))
     shape2 = (n_candidates, n_episodes)
-    result = RolloutResult(returns.reshape(shape2), lengths.reshape(shape2), moments, n_running == 0, stop_requested)
+    result = RolloutResult(
+        returns.reshape(shape2), lengths.reshape(shape2), moments, n_running == 0, stop_requested,
+        clipped_returns=clipped.per_candidate(shape2),
+    )  # fmt: skip
     if record_episodes:
         if all(row is not None for row in first_obs):
             result.first_obs = np.stack(first_obs)  # type: ignore[arg-type]

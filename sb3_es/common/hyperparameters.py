@@ -6,6 +6,7 @@ import math
 import numbers
 import os
 import warnings
+from collections.abc import Callable
 from typing import Any
 
 from sb3_es.common.workers import WORKER_BACKENDS
@@ -24,11 +25,19 @@ N_EVAL_EPISODES_WARN = 1_000
 RUNTIME_SETTINGS: dict[str, Any] = {"n_workers": 1, "worker_backend": "process", "env_factory": None, "ray_address": None}
 
 
+def _check_real(name: str, value: Any, kind: str, allowed: str, valid: Callable[[float], bool]) -> None:
+    """TypeError naming ``name`` unless ``value`` is a real number (not a bool), ValueError unless ``valid(value)``."""
+    if isinstance(value, bool) or not isinstance(value, numbers.Real):
+        raise TypeError(f"{name} must be {kind}, got {value!r}")
+    if not valid(float(value)):
+        raise ValueError(f"{name} must be {allowed}, got {value!r}")
+
+
 def check_hyperparameters(**values: Any) -> None:
     """Raise a ValueError/TypeError naming the first bad hyperparameter among those given (others are not checked).
 
     :param values: any of ``sigma0``, ``population_size``, ``n_eval_episodes``, ``alive_bonus_offset``,
-        ``n_workers``, ``worker_backend``, ``env_factory``
+        ``clip_reward``, ``n_workers``, ``worker_backend``, ``env_factory``
     """
     if "sigma0" in values:
         sigma0 = values["sigma0"]
@@ -41,11 +50,10 @@ def check_hyperparameters(**values: Any) -> None:
         if isinstance(n, bool) or not isinstance(n, numbers.Integral) or n < 1:
             raise ValueError(f"n_eval_episodes must be an int >= 1, got {n!r}")
     if "alive_bonus_offset" in values:
-        offset = values["alive_bonus_offset"]
-        if isinstance(offset, bool) or not isinstance(offset, numbers.Real):
-            raise TypeError(f"alive_bonus_offset must be a float, got {offset!r}")
-        if not math.isfinite(offset):
-            raise ValueError(f"alive_bonus_offset must be finite, got {offset!r}")
+        _check_real("alive_bonus_offset", values["alive_bonus_offset"], "a float", "finite", math.isfinite)
+    if values.get("clip_reward") is not None:
+        _check_real("clip_reward", values["clip_reward"], "a float > 0 or None", "a finite float > 0 or None",
+                    lambda x: math.isfinite(x) and x > 0)  # fmt: skip
     if "n_workers" in values:
         n = values["n_workers"]
         if isinstance(n, bool) or not isinstance(n, numbers.Integral) or n < 1:

@@ -128,6 +128,7 @@ class WorkerSpec:
     policy_kwargs: dict[str, Any]
     wrappers: list[tuple[str, dict[str, Any]]]  # VecEnv wrappers to rebuild (ObsChain.worker_wrappers)
     max_episode_steps: int | None = None  # episode bound (see evaluate_candidates)
+    clip_reward: float | None = None  # training-fitness reward clip (see evaluate_candidates)
 
 
 class WorkerState:
@@ -144,15 +145,17 @@ class WorkerState:
         source = "the env rebuilt from the gymnasium spec" if isinstance(spec.env_factory, SpecEnvFactory) else "env_factory"
         check_env_spaces(self.env, self.policy.observation_space, self.policy.action_space, source)
         self.max_episode_steps = spec.max_episode_steps
+        self.clip_reward = spec.clip_reward
 
     def evaluate(self, candidates: np.ndarray, task_seeds: np.ndarray, obs_rms: tuple | None) -> tuple:
         if obs_rms is not None:
             rms = self.vec_normalize.obs_rms
             rms.mean, rms.var, rms.count = obs_rms
         result = evaluate_candidates(
-            self.env, self.policy, candidates, task_seeds, record_episodes=True, max_episode_steps=self.max_episode_steps
-        )
-        return result.returns, result.lengths, result.obs_moments, result.first_obs, result.final_infos
+            self.env, self.policy, candidates, task_seeds, record_episodes=True, max_episode_steps=self.max_episode_steps,
+            clip_reward=self.clip_reward,
+        )  # fmt: skip
+        return result.returns, result.lengths, result.obs_moments, result.first_obs, result.final_infos, result.clipped_returns
 
 
 def _process_main(conn: Connection, spec_bytes: bytes, parent_pid: int | None, inherited_fds: tuple[int, ...]) -> None:
@@ -199,7 +202,8 @@ def _merge(parts: list[tuple]) -> RolloutResult:
         moments = tuple(np.concatenate([p[2][i] for p in parts]) for i in range(3))
     first_obs = np.concatenate([p[3] for p in parts])
     final_infos = [info for p in parts for info in p[4]]
-    return RolloutResult(returns, lengths, moments, first_obs=first_obs, final_infos=final_infos)  # type: ignore[arg-type]
+    clipped = None if parts[0][5] is None else np.concatenate([p[5] for p in parts])
+    return RolloutResult(returns, lengths, moments, first_obs=first_obs, final_infos=final_infos, clipped_returns=clipped)  # type: ignore[arg-type]
 
 
 class ProcessWorkerPool:
