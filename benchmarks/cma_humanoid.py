@@ -1,6 +1,6 @@
 """Full CMA-ES at Humanoid size: CMAES vs SepCMAES training throughput, interleaved in one run.
 
-    python benchmarks/cma_humanoid.py [--rounds 3] [--generations 20] [--variants cma sep cma_sync]
+    python benchmarks/cma_humanoid.py [--rounds 3] [--generations 20] [--variants cma sep cma_sync] [--warm-start MODEL.zip]
 
 Humanoid-v4's linear policy has n = 376 x 17 = 6392 weights; the settings (sigma0, population 128,
 n_envs, observation normalization, alive_bonus_offset) are read from hyperparams/cma_es.yml, and
@@ -12,6 +12,11 @@ time. Variants: ``cma`` = CMAES with the background eigendecomposition (the defa
 ``cma_sync`` = CMAES with the decomposition computed in ``tell`` (the code before the background
 thread), ``sep`` = SepCMAES. Printed per round and in total: environment steps/s, seconds spent in
 the strategy (ask + tell, waits for the decomposition included) and the ratios to SepCMAES.
+``--warm-start`` starts every variant from a saved Humanoid-v4 model (any of the three ES, e.g. the end of a
+1e7-step campaign run): its weights become the initial mean (sigma and C fresh, as at m0 = 0) and its
+``vecnormalize.pkl`` (rl-zoo3's layout: ``<folder of the zip>/Humanoid-v4/vecnormalize.pkl``, or
+``--warm-vecnormalize``) the initial observation statistics, so the rounds measure the long episodes of late
+training instead of the ~45-step falls of the first generations.
 Target (issue 11, section 3): CMAES >= 0.8x SepCMAES. The machine is shared: only ratios within one
 run are meaningful.
 """
@@ -22,9 +27,11 @@ import argparse
 import pathlib
 import time
 import warnings
+from dataclasses import dataclass
 
 import yaml
 from stable_baselines3.common.env_util import make_vec_env
+from stable_baselines3.common.save_util import load_from_zip_file
 from stable_baselines3.common.vec_env import VecNormalize
 
 import sb3_es.strategies.cma as cma_module
@@ -75,14 +82,34 @@ def settings() -> dict:
     }
 
 
+@dataclass
+class WarmStart:
+    """A saved model's policy weights (initial mean) and VecNormalize statistics (initial observation statistics)."""
+
+    model_zip: pathlib.Path
+    vecnormalize: pathlib.Path
+
+    def env(self, venv):
+        env = VecNormalize.load(str(self.vecnormalize), venv)
+        env.training = True  # the statistics keep updating, as in the run they come from
+        return env
+
+    def apply(self, model) -> None:
+        _, params, _ = load_from_zip_file(self.model_zip, device="cpu")
+        model.policy.load_state_dict(params["policy"])
+        model.strategy.set_mean(model.policy.get_flat_parameters())
+
+
 class Variant:
     """One model, trained a few generations at a time; steps, wall time and strategy time are summed."""
 
-    def __init__(self, name: str, seed: int) -> None:
+    def __init__(self, name: str, seed: int, warm: WarmStart | None = None) -> None:
         self.name = name
         s = settings()
         env = make_vec_env(ENV_ID, n_envs=s["n_envs"], seed=seed)
-        if s["normalize"] is not None:
+        if warm is not None:
+            env = warm.env(env)
+        elif s["normalize"] is not None:
             env = VecNormalize(env, **s["normalize"])
         cls = SepCMAES if name == "sep" else CMAES
         saved = cma_module.BACKGROUND_MIN_N
@@ -92,6 +119,8 @@ class Variant:
             self.model = cls("LinearPolicy", env, seed=seed, **s["kwargs"])
         finally:
             cma_module.BACKGROUND_MIN_N = saved
+        if warm is not None:
+            warm.apply(self.model)
         self.strategy_seconds = 0.0
         strategy = self.model.strategy
         ask, tell = strategy.ask, strategy.tell
@@ -140,9 +169,17 @@ def main() -> None:
     parser.add_argument("--generations", type=int, default=0, help="per variant and round (0: two decomposition intervals)")
     parser.add_argument("--variants", nargs="+", default=["cma", "sep", "cma_sync"], choices=["cma", "sep", "cma_sync"])
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--warm-start", type=pathlib.Path, default=None, help="a saved Humanoid-v4 model (.zip)")
+    parser.add_argument("--warm-vecnormalize", type=pathlib.Path, default=None,
+                        help="its VecNormalize statistics (default: <zip folder>/Humanoid-v4/vecnormalize.pkl)")  # fmt: skip
     args = parser.parse_args()
+    warm = None
+    if args.warm_start is not None:
+        pkl = args.warm_vecnormalize or args.warm_start.parent / ENV_ID / "vecnormalize.pkl"
+        warm = WarmStart(args.warm_start, pkl)
+        print(f"warm start from {args.warm_start} and {pkl}")
     instrument_background_decomposition()
-    variants = [Variant(name, args.seed) for name in args.variants]
+    variants = [Variant(name, args.seed, warm) for name in args.variants]
     cma = next((v for v in variants if v.name != "sep"), None)
     interval = cma.model.strategy.eigen_interval if cma is not None else 10
     generations = args.generations or 2 * interval
