@@ -77,6 +77,10 @@ def test_load_kwargs_for_the_strategy_must_agree_with_the_saved_state(tmp_path):
     assert model.population_size == model.strategy.population_size == 4
     assert model.sigma0 == model.strategy.sigma0 == 0.1
     assert model.n_eval_episodes == 2 and model.alive_bonus_offset == -1.0
+    with pytest.raises(ValueError, match="clip_reward"):
+        CSAES.load(tmp_path / "m", clip_reward=-1.0)
+    CSAES("LinearPolicy", "CartPole-v1", population_size=4, clip_reward=1.0).save(tmp_path / "c")
+    assert CSAES.load(tmp_path / "c").clip_reward == 1.0 and model.clip_reward is None
     # "default" resolves to the saved strategy's lambda (4 + floor(3 ln 8) = 10)
     CSAES("LinearPolicy", "CartPole-v1", seed=0).save(tmp_path / "d")
     assert CSAES.load(tmp_path / "d", population_size=10).strategy.population_size == 10
