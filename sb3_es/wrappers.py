@@ -7,16 +7,18 @@ import numpy as np
 from gymnasium import spaces
 
 
-class RamScaleWrapper(gym.ObservationWrapper):
+class RamScaleWrapper(gym.ObservationWrapper, gym.utils.RecordConstructorArgs):
     """Scale the 128 Atari RAM bytes from [0, 255] to [-1, 1] (float32), as the paper does before normalization.
 
-    Use with ``gym.make("ALE/Pong-v5", obs_type="ram", frameskip=4, repeat_action_probability=0.0)``.
+    Use with ``gym.make("ALE/Pong-v5", obs_type="ram", frameskip=4, repeat_action_probability=0.0)``. It records
+    its (empty) constructor arguments in the env spec, so that workers and the evaluation callback can rebuild it.
 
     :param env: an environment with a uint8 Box observation space (Atari RAM)
     """
 
     def __init__(self, env: gym.Env) -> None:
-        super().__init__(env)
+        gym.utils.RecordConstructorArgs.__init__(self)
+        gym.ObservationWrapper.__init__(self, env)
         space = env.observation_space
         if not (isinstance(space, spaces.Box) and space.dtype == np.uint8 and space.shape == (128,)):
             raise ValueError(
