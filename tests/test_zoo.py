@@ -396,7 +396,7 @@ def test_ram_wrapper_scales_and_refuses_pixels():
 def test_ram_wrapper_is_rebuilt_for_workers_and_evaluation():
     # the zoo's Atari setting: the evaluation callback and the workers rebuild the env from its spec
     pytest.importorskip("ale_py")
-    from stable_baselines3.common.env_util import make_vec_env
+    from stable_baselines3.common.env_util import is_wrapped, make_vec_env
 
     from sb3_es.common.workers import make_env_factory
     from sb3_es.wrappers import RamScaleWrapper
@@ -404,19 +404,11 @@ def test_ram_wrapper_is_rebuilt_for_workers_and_evaluation():
     kwargs = {"obs_type": "ram", "frameskip": 4, "repeat_action_probability": 0.0}
     venv = make_vec_env("ALE/Pong-v5", n_envs=1, env_kwargs=kwargs, wrapper_class=RamScaleWrapper)
     env = make_env_factory(venv, None)()
-    assert any(isinstance(e, RamScaleWrapper) for e in _wrapper_chain(env))
+    assert is_wrapped(env, RamScaleWrapper)
     assert env.observation_space == venv.observation_space
     np.testing.assert_array_equal(env.reset(seed=3)[0], venv.envs[0].reset(seed=3)[0])
     env.close()
     venv.close()
-
-
-def _wrapper_chain(env):
-    while True:
-        yield env
-        if not hasattr(env, "env"):
-            return
-        env = env.env
 
 
 def test_wheel_ships_the_hook_and_the_yaml(tmp_path):
