@@ -189,10 +189,31 @@ def test_restarts_table_lists_the_variants_beside_the_main_regime(tmp_path):
     write(tmp_path / "restarts" / "bipop" / "summary.csv", [("Swimmer-v4", "cma_es", 5, 340.0, 10.0, 315, "bipop")])
     write(main_csv, [("Swimmer-v4", "cma_es", 5, 349.0, 19.0, 315, "ipop"),
                      ("Pendulum-v1", "cma_es", 5, -704.0, 88.0, -668, "ipop")])
-    plain = [{"env": "Swimmer-v4", "algo": "cma_es", "max_return_best_candidate_mean": 333.0,
+    plain = [{"env": "Swimmer-v4", "algo": "cma_es", "n_seeds": 3, "max_return_best_candidate_mean": 333.0,
               "max_return_best_candidate_std": 38.0}]  # fmt: skip
     lines = [line for line in restarts_table(plain, main_csv) if line.startswith("| ") and "---" not in line][1:]
     assert [line.split(" | ")[:3] for line in lines] == [
         ["| Pendulum-v1", "CMA-ES", "ipop"], ["| Swimmer-v4", "CMA-ES", "ipop"],
         ["| Swimmer-v4", "CMA-ES", "bipop"]]  # fmt: skip
     assert lines[1].endswith("| 349 (19) | 333 (38) | 315 |") and lines[0].split(" | ")[5] == "-"
+
+
+def test_a_single_seed_shows_no_spread_and_reads_seed_in_the_singular(tmp_path):
+    from sb3_es.benchmark.doc_blocks import algo_sentence
+    from sb3_es.benchmark.report import headline_table, summarize, write_readme
+
+    rows = [dict(env="Ant-v4", algo="csa_es", seed=0, timesteps=t, median=float(t) / 1e3, candidate_median=None,
+                 budget=int(1e7), wall_time=1.0) for t in range(int(1e6), int(1e7) + 1, int(1e6))]  # fmt: skip
+    rows += [dict(r, algo="cma_es", seed=seed, median=r["median"] + seed) for r in rows for seed in (0, 2)]
+    summary = summarize(rows)
+    ant = {r["algo"]: r for r in summary}
+    assert ant["csa_es"]["n_seeds"] == 1 and ant["cma_es"]["n_seeds"] == 2
+    headline = headline_table(summary)
+    assert "| 10000 (1 seed) |" in headline and "| 10001 ± 1 |" in headline and "± 0" not in headline
+    sentence = algo_sentence(summary, "csa_es")
+    assert "Ant-v4 10000 (paper 2647, 1 seed)" in sentence and "seeds)" not in sentence
+    assert "Ant-v4 10001 ± 1 (paper 2819, 2 seeds)" in algo_sentence(summary, "cma_es")
+    write_readme(summary, tmp_path, [])
+    table = (tmp_path / "README.md").read_text()
+    assert "| Ant-v4 | CSA-ES | 1 | 1e+07 | 10000 | 10000 | 2647 |" in table
+    assert "| Ant-v4 | CMA-ES | 2 | 1e+07 | 10001 (1) | 10001 (1) | 2819 |" in table

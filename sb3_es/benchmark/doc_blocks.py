@@ -23,6 +23,12 @@ def _fmt(value: float) -> str:
     return f"{value:.0f}"
 
 
+def seeds_text(n_seeds: int | str) -> str:
+    """``"1 seed"``, ``"3 seeds"``: the seed count as the docs and the curve legends print it."""
+    n = int(n_seeds)
+    return f"{n} seed" if n == 1 else f"{n} seeds"
+
+
 def algo_sentence(summary: list[dict], algo: str) -> str:
     """The results block of an algorithm's page: its cells, in the paper's env order.
 
@@ -37,10 +43,10 @@ def algo_sentence(summary: list[dict], algo: str) -> str:
             continue
         paper = r["paper_max_return"]
         paper_text = "" if paper in (None, "") else f"paper {_fmt(float(paper))}, "
-        parts.append(
-            f"{env} {_fmt(float(r['max_return_best_candidate_mean']))} ± {_fmt(float(r['max_return_best_candidate_std']))} "
-            f"({paper_text}{r['n_seeds']} seeds)"
-        )
+        value = _fmt(float(r["max_return_best_candidate_mean"]))
+        if int(r["n_seeds"]) > 1:  # one seed has no spread
+            value += f" ± {_fmt(float(r['max_return_best_candidate_std']))}"
+        parts.append(f"{env} {value} ({paper_text}{seeds_text(r['n_seeds'])})")
     body = "; ".join(parts) if parts else "no runs recorded yet"
     return (
         "At the paper's budgets (`python -m sb3_es.benchmark`, the paper's metric: max over evaluations of the better "

@@ -16,7 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
-from sb3_es.benchmark.doc_blocks import update_docs
+from sb3_es.benchmark.doc_blocks import seeds_text, update_docs
 from sb3_es.benchmark.paper import PAPER, PAPER_COLUMNS, PAPER_LABELS, paper_value
 from sb3_es.benchmark.records import parse_row, read_records, rows_from_run_folder
 
@@ -86,6 +86,12 @@ def _fmt(value: object) -> str:
     return str(value)
 
 
+def _mean_std(row: dict, column: str) -> str:
+    """``"mean (std)"`` over seeds of a summary column (``column`` + ``_mean`` / ``_std``); one seed: the value alone."""
+    mean = _fmt(float(row[f"{column}_mean"]))
+    return mean if int(row["n_seeds"]) < 2 else f"{mean} ({_fmt(float(row[f'{column}_std']))})"
+
+
 def plot_curves(rows: list[dict], out: Path) -> dict[Path, int]:
     """One PNG per env: median over seeds (shaded std) per algo; returns each file and its number of curves."""
     import matplotlib
@@ -110,7 +116,7 @@ def plot_curves(rows: list[dict], out: Path) -> dict[Path, int]:
             grid = np.linspace(start, stop, 100)
             curves = np.array([np.interp(grid, sorted(s), [s[t] for t in sorted(s)]) for s in seeds.values()])
             median, std = np.median(curves, axis=0), np.std(curves, axis=0)
-            (line,) = ax.plot(grid, median, label=f"{PAPER_LABELS.get(algo, algo)} ({len(seeds)} seeds)")
+            (line,) = ax.plot(grid, median, label=f"{PAPER_LABELS.get(algo, algo)} ({seeds_text(len(seeds))})")
             ax.fill_between(grid, median - std, median + std, color=line.get_color(), alpha=0.2)
             n_curves += 1
         ax.set_title(env)
@@ -160,17 +166,16 @@ def write_readme(
              "## Maximum episodic return (paper: Table \"stats\", mean of 5 trials)", "",
              "Per run, the maximum over evaluations of the median test return of the mean policy, and the paper's "
              "variant: per evaluation the better of the mean policy and the best candidate so far (the same for ARS, "
-             "which has no candidates). Mean (std) over seeds. \"vs paper\" compares the paper's variant with the "
-             "paper's value, at the paper's budget only. \"(k legacy)\" after the seed count: k of the seeds are runs made "
-             "before the best candidate was tested under the normalization statistics of its own generation "
-             "(it was tested under the current ones); their paper's-metric value is less reliable.", "",
+             "which has no candidates). Mean (std) over seeds (one seed: its value). \"vs paper\" compares the paper's "
+             "variant with the paper's value, at the paper's budget only. \"(k legacy)\" after the seed count: k of the "
+             "seeds are runs made before the best candidate was tested under the normalization statistics of its "
+             "own generation (it was tested under the current ones); their paper's-metric value is less reliable.", "",
              "| env | algo | seeds | budget | max return, mean policy | max return, paper's metric | paper | vs paper |",
              "|---|---|---|---|---|---|---|---|"]  # fmt: skip
     for row in summary:
         cells = [
             row["env"], PAPER_LABELS.get(row["algo"], row["algo"]), _seeds_cell(row), _budget_cell(row),
-            f"{_fmt(row['max_return_mean'])} ({_fmt(row['max_return_std'])})",
-            f"{_fmt(row['max_return_best_candidate_mean'])} ({_fmt(row['max_return_best_candidate_std'])})",
+            _mean_std(row, "max_return"), _mean_std(row, "max_return_best_candidate"),
             _fmt(row["paper_max_return"]), _gap(row),
         ]  # fmt: skip
         lines.append("| " + " | ".join(cells) + " |")
@@ -247,10 +252,9 @@ def restarts_table(summary: list[dict], restarts_csv: Path) -> list[str]:
              "| env | algo | regime | seeds | with restarts | without | paper |", "|---|---|---|---|---|---|---|"]  # fmt: skip
     for row in rows:
         base = plain.get((row["env"], row["algo"]))
-        without = "-" if base is None else (
-            f"{_fmt(base['max_return_best_candidate_mean'])} ({_fmt(base['max_return_best_candidate_std'])})")
+        without = "-" if base is None else _mean_std(base, "max_return_best_candidate")
         cells = [row["env"], PAPER_LABELS.get(row["algo"], row["algo"]), row.get("regime", "-"), row["n_seeds"],
-                 f"{_fmt(float(row['max_return_best_candidate_mean']))} ({_fmt(float(row['max_return_best_candidate_std']))})",
+                 _mean_std(row, "max_return_best_candidate"),
                  without, _fmt(row["paper_max_return"] and float(row["paper_max_return"]))]  # fmt: skip
         lines.append("| " + " | ".join(cells) + " |")
     return lines
@@ -269,6 +273,8 @@ def headline_table(summary: list[dict]) -> str:
             r = cells.get((env, algo))
             if r is None:
                 mean = "-"
+            elif int(r["n_seeds"]) < 2:  # one seed has no spread
+                mean = f"{_fmt(r['max_return_best_candidate_mean'])} ({seeds_text(r['n_seeds'])})"
             else:
                 mean = f"{_fmt(r['max_return_best_candidate_mean'])} ± {_fmt(r['max_return_best_candidate_std'])}"
             row += [mean, _fmt(paper_value(env, algo, "max_return"))]
