@@ -217,3 +217,19 @@ def test_a_single_seed_shows_no_spread_and_reads_seed_in_the_singular(tmp_path):
     table = (tmp_path / "README.md").read_text()
     assert "| Ant-v4 | CSA-ES | 1 | 1e+07 | 10000 | 10000 | 2647 |" in table
     assert "| Ant-v4 | CMA-ES | 2 | 1e+07 | 10001 (1) | 10001 (1) | 2819 |" in table
+
+
+def test_a_never_timed_run_is_guessed_from_its_env_before_its_algo(tmp_path):
+    # measured: sep-CMA-ES on Humanoid and (much slower per step) CSA-ES on an Atari game; a CSA-ES Humanoid run is
+    # guessed from Humanoid, not from Atari (which made --max-hours refuse runs that fit several times over)
+    from sb3_es.benchmark.runs import Run, fit_hours, run_seconds
+
+    per_step = {("sep_cma_es", "Humanoid-v4"): 6e-4, ("cma_es", "Humanoid-v4"): 8e-4, ("csa_es", "ALE/Boxing-v5"): 3e-3}
+    humanoid = Run("csa_es", "Humanoid-v4", 0, 10_000_000, tmp_path)
+    assert run_seconds(humanoid, per_step) == (pytest.approx(8000.0), False)  # the slowest algo on the env
+    walker = Run("csa_es", "Walker2d-v4", 0, 2_000_000, tmp_path)
+    assert run_seconds(walker, per_step) == (pytest.approx(6000.0), False)  # no env timing: the algo's slowest env
+    ars = Run("ars_v2", "Walker2d-v4", 0, 2_000_000, tmp_path)
+    assert run_seconds(ars, per_step) == (pytest.approx(6000.0), False)  # nothing related: the slowest of all
+    assert run_seconds(Run("cma_es", "Humanoid-v4", 0, 10_000_000, tmp_path), per_step) == (pytest.approx(8000.0), True)
+    assert fit_hours([humanoid], 1, per_step, 2.5) == [humanoid]

@@ -178,11 +178,13 @@ def measured_seconds(log_folder: Path, timings: list[Path]) -> dict[tuple[str, s
 
 def run_seconds(run: Run, per_step: dict[tuple[str, str], float]) -> tuple[float, bool]:
     """Estimated seconds of one run and whether it was measured for its (algo, env); a never-timed pair is guessed
-    from the slowest env measured for the same algo (per step), else from the slowest of all."""
+    (per step) from the slowest algo measured on the same env (the env's stepping dominates), else from the slowest env
+    measured for the same algo, else from the slowest of all."""
     if (run.algo, run.env) in per_step:
         return per_step[(run.algo, run.env)] * run.budget, True
-    same_algo = [v for (a, _), v in per_step.items() if a == run.algo] or list(per_step.values()) or [1e-3]
-    return max(same_algo) * run.budget, False
+    same_env = [v for (_, e), v in per_step.items() if e == run.env]
+    same_algo = [v for (a, _), v in per_step.items() if a == run.algo]
+    return max(same_env or same_algo or list(per_step.values()) or [1e-3]) * run.budget, False
 
 
 def estimate(runs: list[Run], jobs: int, per_step: dict[tuple[str, str], float]) -> tuple[float, list[Run]]:
