@@ -224,12 +224,13 @@ def test_a_never_timed_run_is_guessed_from_its_env_before_its_algo(tmp_path):
     # guessed from Humanoid, not from Atari (which made --max-hours refuse runs that fit several times over)
     from sb3_es.benchmark.runs import Run, fit_hours, run_seconds
 
-    per_step = {("sep_cma_es", "Humanoid-v4"): 6e-4, ("cma_es", "Humanoid-v4"): 8e-4, ("csa_es", "ALE/Boxing-v5"): 3e-3}
+    per_step = {("sep_cma_es", "Humanoid-v4"): 6e-4, ("cma_es", "Humanoid-v4"): 8e-4, ("csa_es", "ALE/Boxing-v5"): 3e-3,
+                ("ars_v1", "ALE/Pong-v5"): 5e-3}  # fmt: skip
     humanoid = Run("csa_es", "Humanoid-v4", 0, 10_000_000, tmp_path)
     assert run_seconds(humanoid, per_step) == (pytest.approx(8000.0), False)  # the slowest algo on the env
     walker = Run("csa_es", "Walker2d-v4", 0, 2_000_000, tmp_path)
     assert run_seconds(walker, per_step) == (pytest.approx(6000.0), False)  # no env timing: the algo's slowest env
     ars = Run("ars_v2", "Walker2d-v4", 0, 2_000_000, tmp_path)
-    assert run_seconds(ars, per_step) == (pytest.approx(6000.0), False)  # nothing related: the slowest of all
+    assert run_seconds(ars, per_step) == (pytest.approx(10000.0), False)  # nothing related: the slowest of all
     assert run_seconds(Run("cma_es", "Humanoid-v4", 0, 10_000_000, tmp_path), per_step) == (pytest.approx(8000.0), True)
     assert fit_hours([humanoid], 1, per_step, 2.5) == [humanoid]
