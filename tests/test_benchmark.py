@@ -222,7 +222,7 @@ def test_a_single_seed_shows_no_spread_and_reads_seed_in_the_singular(tmp_path):
 def test_a_never_timed_run_is_guessed_from_its_env_before_its_algo(tmp_path):
     # measured: sep-CMA-ES on Humanoid and (much slower per step) CSA-ES on an Atari game; a CSA-ES Humanoid run is
     # guessed from Humanoid, not from Atari (which made --max-hours refuse runs that fit several times over)
-    from sb3_es.benchmark.runs import Run, fit_hours, run_seconds
+    from sb3_es.benchmark.runs import Run, estimate, fit_hours, run_seconds
 
     per_step = {("sep_cma_es", "Humanoid-v4"): 6e-4, ("cma_es", "Humanoid-v4"): 8e-4, ("csa_es", "ALE/Boxing-v5"): 3e-3,
                 ("ars_v1", "ALE/Pong-v5"): 5e-3}  # fmt: skip
@@ -234,3 +234,7 @@ def test_a_never_timed_run_is_guessed_from_its_env_before_its_algo(tmp_path):
     assert run_seconds(ars, per_step) == (pytest.approx(10000.0), False)  # nothing related: the slowest of all
     assert run_seconds(Run("cma_es", "Humanoid-v4", 0, 10_000_000, tmp_path), per_step) == (pytest.approx(8000.0), True)
     assert fit_hours([humanoid], 1, per_step, 2.5) == [humanoid]
+    cma = Run("cma_es", "Humanoid-v4", 0, 10_000_000, tmp_path)
+    seconds, unknown = estimate([walker, cma, humanoid], 2, per_step)  # longest first: 8000 | 8000, then 6000
+    assert seconds == pytest.approx(14000.0)
+    assert sorted(unknown, key=lambda r: r.env) == [humanoid, walker]  # the measured CMA-ES run is not listed

@@ -189,10 +189,12 @@ def run_seconds(run: Run, per_step: dict[tuple[str, str], float]) -> tuple[float
 
 def estimate(runs: list[Run], jobs: int, per_step: dict[tuple[str, str], float]) -> tuple[float, list[Run]]:
     """Estimated wall time (s) of ``runs`` on ``jobs`` parallel jobs (longest first), and the runs without a timing."""
-    lanes = [0.0] * max(1, jobs)
-    for seconds in sorted((run_seconds(r, per_step)[0] for r in runs), reverse=True):
+    lanes, unknown = [0.0] * max(1, jobs), []
+    for seconds, measured, run in sorted(((*run_seconds(r, per_step), r) for r in runs), key=lambda t: -t[0]):
         lanes[lanes.index(min(lanes))] += seconds
-    return max(lanes), [r for r in runs if not run_seconds(r, per_step)[1]]
+        if not measured:
+            unknown.append(run)
+    return max(lanes), unknown
 
 
 def fit_hours(runs: list[Run], jobs: int, per_step: dict[tuple[str, str], float], hours: float) -> list[Run]:
