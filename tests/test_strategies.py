@@ -344,25 +344,26 @@ def test_flat_generation_leaves_the_distribution_and_warns_once(cls):
     assert not np.array_equal(es.mean, before["_mean"]) and es.n_flat_generations == 2
 
 
-#: sha256 (first 16 hex digits) of the state arrays after 30 generations with ties but no flat
-#: generation, computed with the code before flat generations were detected (issue 10, item 19)
-NON_FLAT_DIGESTS = {"CSAStrategy": "801636634378fe80", "SepCMAStrategy": "defbe567b380c7cd", "CMAStrategy": "fa0e350e20a0bf4c"}
-
-
 @pytest.mark.parametrize("cls", ALL)
 def test_non_flat_generations_are_unchanged_bit_for_bit(cls):
-    import hashlib
-
-    es = cls(6, 0.5, seed=7)
+    # Ties without a flat generation are ranked as usual (stable order): the run equals, bit for bit, one fed
+    # distinct fitness values in the same order. (An earlier form compared a digest of the state with one taken
+    # before flat generations were detected; float digests differ between machines: it failed on an AVX2-only host.)
+    tied, distinct = cls(6, 0.5, seed=7), cls(6, 0.5, seed=7)
     for _ in range(30):
-        x = es.ask()
+        x, x_distinct = tied.ask(), distinct.ask()
+        np.testing.assert_array_equal(x, x_distinct)
         f = sphere(x)
         f[:2] = f[2]  # ties, but not flat
-        es.tell(x, f)
-    state, digest = es.get_state(), hashlib.sha256()
-    for key in sorted(state):
-        if isinstance(state[key], np.ndarray):
-            digest.update(key.encode())
-            digest.update(np.ascontiguousarray(state[key]).tobytes())
-    digest.update(repr(float(es.sigma)).encode())
-    assert digest.hexdigest()[:16] == NON_FLAT_DIGESTS[cls.__name__]
+        tied.tell(x, f)
+        ranks = np.empty(len(f))
+        ranks[np.argsort(f, kind="stable")] = np.arange(len(f))
+        distinct.tell(x_distinct, ranks)
+    assert tied.n_flat_generations == 0 and tied.generation == 30
+    a, b = tied.get_state(), distinct.get_state()
+    assert sorted(a) == sorted(b)
+    for key in a:
+        if isinstance(a[key], np.ndarray):
+            np.testing.assert_array_equal(a[key], b[key], err_msg=key)
+        else:
+            assert a[key] == b[key], key
