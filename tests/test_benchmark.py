@@ -238,3 +238,4 @@ def test_a_never_timed_run_is_guessed_from_its_env_before_its_algo(tmp_path):
     seconds, unknown = estimate([walker, cma, humanoid], 2, per_step)  # longest first: 8000 | 8000, then 6000
     assert seconds == pytest.approx(14000.0)
     assert sorted(unknown, key=lambda r: r.env) == [humanoid, walker]  # the measured CMA-ES run is not listed
+    assert fit_hours([walker, cma, humanoid], 1, per_step, 3.9) == [cma, walker]  # a run that does not fit is skipped

@@ -187,26 +187,29 @@ def run_seconds(run: Run, per_step: dict[tuple[str, str], float]) -> tuple[float
     return max(same_env or same_algo or list(per_step.values()) or [1e-3]) * run.budget, False
 
 
+def _pack(
+    runs: list[Run], jobs: int, per_step: dict[tuple[str, str], float], limit: float = math.inf
+) -> tuple[list[float], list[tuple[Run, bool]]]:
+    """Put ``runs`` longest first, each on the least-loaded of ``jobs`` lanes, skipping a run that would take its lane
+    past ``limit`` seconds. Returns the lanes' estimated seconds and the (run, measured) pairs placed."""
+    lanes, placed = [0.0] * max(1, jobs), []
+    for seconds, measured, run in sorted(((*run_seconds(r, per_step), r) for r in runs), key=lambda t: -t[0]):
+        lane = lanes.index(min(lanes))
+        if lanes[lane] + seconds <= limit:
+            lanes[lane] += seconds
+            placed.append((run, measured))
+    return lanes, placed
+
+
 def estimate(runs: list[Run], jobs: int, per_step: dict[tuple[str, str], float]) -> tuple[float, list[Run]]:
     """Estimated wall time (s) of ``runs`` on ``jobs`` parallel jobs (longest first), and the runs without a timing."""
-    lanes, unknown = [0.0] * max(1, jobs), []
-    for seconds, measured, run in sorted(((*run_seconds(r, per_step), r) for r in runs), key=lambda t: -t[0]):
-        lanes[lanes.index(min(lanes))] += seconds
-        if not measured:
-            unknown.append(run)
-    return max(lanes), unknown
+    lanes, placed = _pack(runs, jobs, per_step)
+    return max(lanes), [run for run, measured in placed if not measured]
 
 
 def fit_hours(runs: list[Run], jobs: int, per_step: dict[tuple[str, str], float], hours: float) -> list[Run]:
     """The runs (taken longest first) that fit into ``hours`` of wall time on ``jobs`` lanes by their estimates."""
-    lanes, chosen = [0.0] * max(1, jobs), []
-    for run in sorted(runs, key=lambda r: -run_seconds(r, per_step)[0]):
-        seconds = run_seconds(run, per_step)[0]
-        lane = lanes.index(min(lanes))
-        if lanes[lane] + seconds <= hours * 3600:
-            lanes[lane] += seconds
-            chosen.append(run)
-    return chosen
+    return [run for run, _ in _pack(runs, jobs, per_step, hours * 3600)[1]]
 
 
 def _terminate_running() -> None:
