@@ -11,7 +11,7 @@ import pytest
 
 pytest.importorskip("rl_zoo3")
 
-from sb3_es.benchmark import SUMMARY_FIELDS, main, plot_curves
+from sb3_es.benchmark import SUMMARY_FIELDS, checkpoints, main, plot_curves, records
 from sb3_es.common.callbacks import EVALUATIONS_FILE
 
 
@@ -239,3 +239,140 @@ def test_a_never_timed_run_is_guessed_from_its_env_before_its_algo(tmp_path):
     assert seconds == pytest.approx(14000.0)
     assert sorted(unknown, key=lambda r: r.env) == [humanoid, walker]  # the measured CMA-ES run is not listed
     assert fit_hours([walker, cma, humanoid], 1, per_step, 3.9) == [cma, walker]  # a run that does not fit is skipped
+
+
+PENDULUM = ["run", "--algos", "csa_es", "--envs", "Pendulum-v1", "--seeds", "1", "--jobs", "1", "--budget-scale", "0.1",
+            "--n-evaluations", "4", "--eval-episodes", "3", "--timings"]  # fmt: skip
+
+
+def _folders(root):
+    return ["--log-folder", str(root / "logs"), "--record-dir", str(root / "records"), "--checkpoint-dir", str(root / "ck")]
+
+
+def _start_and_interrupt(root, signal_to):
+    """Start `run` (a Pendulum run of 5e4 steps) in its own process group; once it has made 3 evaluations, send
+    SIGINT to ``signal_to``: "group" (a terminal's Ctrl-C) or "zoo" (its rl-zoo3 process alone). Returns run's
+    exit code and output."""
+    import os
+    import signal
+    import time
+
+    runner = subprocess.Popen([sys.executable, "-m", "sb3_es.benchmark", *PENDULUM, *_folders(root)], cwd=root,
+                              start_new_session=True, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)  # fmt: skip
+    evaluations = root / "logs" / "csa_es" / "Pendulum-v1" / "seed_0" / EVALUATIONS_FILE
+    deadline = time.time() + 120
+    while time.time() < deadline and runner.poll() is None:
+        try:
+            with np.load(evaluations) as data:
+                if len(data["timesteps"]) >= 3:
+                    break
+        except (OSError, ValueError, KeyError, EOFError):
+            pass
+        time.sleep(0.05)
+    assert runner.poll() is None, "the run ended before it could be interrupted"
+    if signal_to == "group":
+        os.killpg(runner.pid, signal.SIGINT)
+    else:
+        children = subprocess.run(["pgrep", "-P", str(runner.pid), "-f", "rl_zoo3.train"], capture_output=True, text=True)
+        os.kill(int(children.stdout.split()[0]), signal.SIGINT)
+    out, _ = runner.communicate(timeout=180)
+    return runner.returncode, out
+
+
+def _rows(root):
+    return [(r["timesteps"], r["median"], r["mean"], r["candidate_median"])
+            for r in records.read_record(records.record_path(root / "records", "csa_es", "Pendulum-v1", 0))]  # fmt: skip
+
+
+def _final_mean(root):
+    from sb3_es import CSAES
+
+    (model,) = (root / "logs" / "csa_es" / "Pendulum-v1" / "seed_0").glob("csa_es/Pendulum-v1_*/Pendulum-v1.zip")
+    return CSAES.load(model, device="cpu").strategy.mean
+
+
+@pytest.mark.parametrize("signal_to", ["group", "zoo"])
+def test_a_stopped_run_is_not_recorded_and_resumes_exactly_from_its_checkpoint(tmp_path, signal_to):
+    """Ctrl-C (to the process group, or SIGINT to the rl-zoo3 process alone, after which rl-zoo3 saves the model and
+    exits 0) leaves no done.json and no record but a checkpoint; the next `run` continues it from there to the same
+    evaluations and final strategy as an uninterrupted run. Before checkpoints, an rl-zoo3 process interrupted alone
+    was recorded as done with 3 of its 7 evaluations."""
+    reference, stopped = tmp_path / "reference", tmp_path / "stopped"
+    reference.mkdir()
+    stopped.mkdir()
+    assert main([*PENDULUM, *_folders(reference)]) == 0
+
+    code, out = _start_and_interrupt(stopped, signal_to)
+    assert code == (130 if signal_to == "group" else 0), out
+    run_folder = stopped / "logs" / "csa_es" / "Pendulum-v1" / "seed_0"
+    assert not (run_folder / "done.json").exists() and not list((stopped / "records").glob("**/*.csv")), out
+    checkpoint = checkpoints.checkpoint_path(stopped / "ck", "csa_es", "Pendulum-v1", 0)
+    progress = checkpoints.load(checkpoint)
+    assert progress is not None and 0 < progress["num_timesteps"] < 50_000 and progress["segments"] == 1, out
+    assert f"stopped; checkpoint at {progress['num_timesteps']} of 50000 steps" in out
+
+    assert main([*PENDULUM, *_folders(stopped), "--dry-run"]) == 0
+    assert main([*PENDULUM, *_folders(stopped)]) == 0
+    assert _rows(stopped) == _rows(reference) and len(_rows(reference)) == 7
+    assert np.array_equal(_final_mean(stopped), _final_mean(reference))
+    assert not checkpoint.exists()  # recorded: the checkpoint is removed
+    assert records.read_record(records.record_path(stopped / "records", "csa_es", "Pendulum-v1", 0))[0]["seconds"] > (
+        progress["seconds"])  # both segments' wall time
+
+
+def test_stop_after_checkpoints_the_runs_in_progress_and_starts_no_more(tmp_path, capsys):
+    """--stop-after stops a run in progress with a checkpoint and does not start the next."""
+    args = [*PENDULUM, "--seeds", "2", "--budget-scale", "1", *_folders(tmp_path)]  # 5e5 steps: about a minute
+    assert main([*args, "--stop-after", str(12 / 3600)]) == 0  # 12 s: seed 1 is never started
+    out = capsys.readouterr().out
+    assert "seed 1: not started (stopped)" in out and "seed 0: stopped; checkpoint at" in out, out
+    first = checkpoints.load(checkpoints.checkpoint_path(tmp_path / "ck", "csa_es", "Pendulum-v1", 0))
+    assert first is not None and 0 < first["num_timesteps"] < 500_000
+    assert main([*args, "--dry-run"]) == 0
+    assert "2 to do with 1 jobs (1 from their checkpoints)" in capsys.readouterr().out
+    with pytest.raises(ValueError, match=r"--stop-after must be > 0, got 0\.0"):
+        main([*args, "--stop-after", "0"])
+
+
+def test_checkpoints_are_replaced_only_by_more_steps_and_survive_a_half_done_save(tmp_path):
+    folder, checkpoint = tmp_path / "run", tmp_path / "ck" / "csa_es" / "Pendulum-v1" / "seed_0"
+    meta = {"algo": "csa_es", "env": "Pendulum-v1", "seed": 0, "budget": 100}
+    assert checkpoints.save(checkpoint, folder, "Pendulum-v1", meta, 1.0) is None  # nothing saved by rl-zoo3 yet
+
+    def zoo_save(exp_id, steps):
+        model = folder / "csa_es" / f"Pendulum-v1_{exp_id}" / "Pendulum-v1.zip"
+        model.parent.mkdir(parents=True, exist_ok=True)
+        import zipfile
+
+        with zipfile.ZipFile(model, "w") as archive:
+            archive.writestr("data", json.dumps({"num_timesteps": steps}))
+
+    zoo_save(1, 40)
+    assert checkpoints.save(checkpoint, folder, "Pendulum-v1", meta, 2.0)["num_timesteps"] == 40
+    zoo_save(2, 30)  # the newest segment (highest id) holds fewer steps: the checkpoint stays
+    assert checkpoints.saved_model(folder, "Pendulum-v1")[0].parent.name == "Pendulum-v1_2"
+    assert checkpoints.save(checkpoint, folder, "Pendulum-v1", meta, 3.0) is None
+    zoo_save(3, 60)
+    assert checkpoints.save(checkpoint, folder, "Pendulum-v1", meta, 4.0) == dict(meta, num_timesteps=60, seconds=4.0,
+                                                                                    segments=2)  # fmt: skip
+    checkpoint.rename(checkpoint.with_name(".seed_0.old"))  # a save stopped between its two renames
+    assert checkpoints.load(checkpoint)["num_timesteps"] == 60 and checkpoint.exists()
+    assert checkpoints.remove(checkpoint) and not (tmp_path / "ck" / "csa_es").exists()
+
+
+def test_a_deleted_folder_is_committed_as_a_deletion(tmp_path):
+    def git(*args):
+        return subprocess.run(["git", "-C", str(tmp_path), *args], capture_output=True, text=True, check=True).stdout
+
+    git("init", "-q")
+    git("config", "user.email", "t@example.com")
+    git("config", "user.name", "t")
+    kept, gone = tmp_path / "runs" / "a.csv", tmp_path / "ck" / "seed_0" / "model.zip"
+    for path in (kept, gone):
+        path.parent.mkdir(parents=True)
+        path.write_text("x")
+    assert records.commit([kept.parent, gone.parent], "two folders")
+    shutil.rmtree(gone.parent)
+    kept.write_text("y")
+    assert records.commit([kept.parent, gone.parent, tmp_path / "never"], "record, checkpoint removed")
+    assert git("show", "--name-status", "--format=").split() == ["D", "ck/seed_0/model.zip", "M", "runs/a.csv"]

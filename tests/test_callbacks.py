@@ -10,7 +10,7 @@ from stable_baselines3.common.monitor import Monitor
 from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
 
 from sb3_es import CSAES, SepCMAES
-from sb3_es.common.callbacks import EVALUATIONS_FILE, ScheduledEvalCallback, geometric_schedule
+from sb3_es.common.callbacks import EVALUATIONS_FILE, ResumeTimestepsCallback, ScheduledEvalCallback, geometric_schedule
 
 
 def test_geometric_schedule():
@@ -91,6 +91,33 @@ def test_continued_training_appends_to_the_recorded_evaluations(tmp_path):
     data = np.load(tmp_path / EVALUATIONS_FILE)
     assert data["timesteps"][:2].tolist() == first.tolist() and len(data["timesteps"]) == 4  # 1500, 2000 added
     assert data["results"].shape == data["candidate_results"].shape == (4, 2)
+
+
+def test_a_reloaded_model_continues_its_count_and_drops_the_evaluations_made_after_its_save(tmp_path):
+    """rl-zoo3's -i: load, then learn(n) with reset_num_timesteps=True. ResumeTimestepsCallback restores the count, so
+    the run stops at the same total and ScheduledEvalCallback drops rows made after the save (a later, lost part of
+    the run) and makes them again: the file equals an uninterrupted run's."""
+    points = [500, 1000, 1500, 2000]
+
+    def callback(folder):
+        return ScheduledEvalCallback(points, log_path=str(folder), n_eval_episodes=2)
+
+    reference = CSAES("LinearPolicy", "CartPole-v1", population_size=4, seed=0)
+    reference.learn(2000, callback=callback(tmp_path / "reference"))
+    model = CSAES("LinearPolicy", "CartPole-v1", population_size=4, seed=0)
+    model.learn(1000, callback=callback(tmp_path / "run"))
+    model.save(tmp_path / "model")
+    saved_at = model.num_timesteps
+    model.learn(1000, callback=callback(tmp_path / "run"), reset_num_timesteps=False)  # rows past the save, then lost
+    assert len(np.load(tmp_path / "run" / EVALUATIONS_FILE)["timesteps"]) == 4
+    model = CSAES.load(tmp_path / "model", env=model.get_env())
+    model.learn(2000, callback=[ResumeTimestepsCallback(saved_at), callback(tmp_path / "run")])
+    assert model.num_timesteps == reference.num_timesteps
+    ours, theirs = np.load(tmp_path / "run" / EVALUATIONS_FILE), np.load(tmp_path / "reference" / EVALUATIONS_FILE)
+    for key in ("timesteps", "results", "candidate_results"):
+        assert np.array_equal(ours[key], theirs[key]), key
+    with pytest.raises(ValueError, match="num_timesteps must be an int >= 0, got -1"):
+        ResumeTimestepsCallback(-1)
 
 
 class _GenerationStatistics(BaseCallback):

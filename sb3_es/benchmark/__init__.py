@@ -3,6 +3,7 @@
 - :mod:`~sb3_es.benchmark.paper`: the paper's tables;
 - :mod:`~sb3_es.benchmark.runs`: planning, running and scheduling the (algo, env, seed) runs;
 - :mod:`~sb3_es.benchmark.records`: the committed per-run results;
+- :mod:`~sb3_es.benchmark.checkpoints`: the committed state of runs stopped before their budget;
 - :mod:`~sb3_es.benchmark.report`: tables, README and curves;
 - :mod:`~sb3_es.benchmark.cli`: the command line.
 """

@@ -10,12 +10,16 @@ from sb3_es.benchmark.runs import ALGORITHMS, cmd_run
 
 #: where ``run`` records finished runs and ``report`` reads them (relative to the working directory)
 DEFAULT_RECORD_DIR = "docs/results/runs"
+#: where ``run`` keeps the checkpoints of runs stopped before their budget
+DEFAULT_CHECKPOINT_DIR = "docs/results/checkpoints"
 
 DESCRIPTION = """Reproduce the paper's results tables and curves with rl-zoo3.
 
 run     trains every (algo, env, seed) through `python -m rl_zoo3.train`, up to --jobs at a time, each in an
         ordinary zoo log folder <log-folder>/<algo>/<env>/seed_<s>/, and records every finished run in
-        --record-dir (one small CSV per run, committed with --commit); recorded runs are skipped.
+        --record-dir (one small CSV per run, committed with --commit); recorded runs are skipped. A run
+        stopped before its budget (--stop-after, Ctrl-C, SIGTERM) saves a checkpoint in --checkpoint-dir,
+        from which the next `run` continues it.
 report  writes summary.csv, evaluations.csv, README.md, headline.md and curves into --out from the records.
 """
 
@@ -41,6 +45,11 @@ def main(argv: list[str] | None = None) -> int:
     run.add_argument("--max-hours", type=float, default=None,
                      help="schedule only the runs that fit into this many hours by their measured costs (longest "
                           "first) and start none after that")  # fmt: skip
+    run.add_argument("--stop-after", type=float, default=None, metavar="HOURS",
+                     help="after this many hours stop the runs in progress, each saving a checkpoint that the next "
+                          "`run` continues (on any machine, with --commit), and start no more")  # fmt: skip
+    run.add_argument("--checkpoint-dir", default=DEFAULT_CHECKPOINT_DIR,
+                     help="folder of the checkpoints of stopped runs ('' for none: a stopped run starts again)")
     run.add_argument("--dry-run", action="store_true", help="print the plan and its estimated wall time, run nothing")
     run.add_argument("--timings", nargs="*", default=["docs/results/evaluations.csv"],
                      help="results CSVs or record folders whose run times give the estimate")  # fmt: skip

@@ -104,21 +104,33 @@ def is_current(path: Path) -> bool:
     return all(r["candidate_normalization"] in ("", CANDIDATE_NORMALIZATION) for r in read_record(path))
 
 
-def commit(record_dir: Path, message: str, attempts: int = 12) -> bool:
-    """``git commit`` the records folder alone (other staged or changed files are left as they are); retried while
-    the repository is busy (an index lock, a merge in progress). Returns whether a commit was made."""
-    record_dir = Path(record_dir).resolve()
-    git = ["git", "-C", str(record_dir)]
+def commit(paths: Path | list[Path], message: str, attempts: int = 12) -> bool:
+    """``git commit`` these folders alone (other staged or changed files are left as they are), also when they were
+    deleted; retried while the repository is busy (an index lock, a merge in progress). Returns whether a commit was
+    made."""
+    paths = [Path(p).resolve() for p in (paths if isinstance(paths, list) else [paths])]
+    anchor = paths[0]
+    while not anchor.exists():  # a removed folder: git runs from its first existing parent
+        anchor = anchor.parent
+    git = ["git", "-C", str(anchor)]
+
+    def known(path: Path) -> bool:  # on disk or in git (a path that is neither has nothing to commit)
+        return path.exists() or bool(subprocess.run([*git, "ls-files", "--", str(path)], capture_output=True,
+                                                    text=True).stdout.strip())  # fmt: skip
+
+    names = [str(p) for p in paths if known(p)]
+    if not names:
+        return False
     for attempt in range(attempts):
-        add = subprocess.run([*git, "add", "--", str(record_dir)], capture_output=True, text=True)
+        add = subprocess.run([*git, "add", "-A", "--", *names], capture_output=True, text=True)
         if add.returncode == 0:
-            done = subprocess.run([*git, "commit", "-q", "-m", message, "--only", "--", str(record_dir)],
+            done = subprocess.run([*git, "commit", "-q", "-m", message, "--only", "--", *names],
                                   capture_output=True, text=True)  # fmt: skip
             if done.returncode == 0:
                 return True
-            status = subprocess.run([*git, "status", "--porcelain", "--", str(record_dir)], capture_output=True, text=True)
+            status = subprocess.run([*git, "status", "--porcelain", "--", *names], capture_output=True, text=True)
             if status.returncode == 0 and not status.stdout.strip():
                 return False  # nothing to commit
         time.sleep(min(5 * (attempt + 1), 30))
-    print(f"warning: could not commit {record_dir} ({message}); it is left for the next commit", flush=True)
+    print(f"warning: could not commit {', '.join(names)} ({message}); left for the next commit", flush=True)
     return False

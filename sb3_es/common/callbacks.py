@@ -49,6 +49,33 @@ def geometric_schedule(budget: int, n_evaluations: int, first: int = 1000) -> li
     return sorted(p for p in points if p >= 1)
 
 
+class ResumeTimestepsCallback(BaseCallback):
+    """Give a loaded model back its step count when ``learn`` has reset it.
+
+    rl-zoo3's ``-i`` loads a saved model and calls ``learn(n_timesteps)`` with SB3's default
+    ``reset_num_timesteps=True``, which sets ``num_timesteps`` to 0, so the budget and every step-based
+    schedule would start again. Listed before the other callbacks, this one restores the saved count when
+    training starts: ``-n`` is then the run's total budget (training stops at ``n_timesteps`` steps in all)
+    and a :class:`ScheduledEvalCallback` continues its schedule and its results file.
+
+    :param num_timesteps: the step count the model was saved at (>= 0)
+    :param verbose: verbosity level
+    """
+
+    def __init__(self, num_timesteps: int, verbose: int = 0):
+        super().__init__(verbose)
+        if isinstance(num_timesteps, bool) or not isinstance(num_timesteps, int) or num_timesteps < 0:
+            raise ValueError(f"num_timesteps must be an int >= 0, got {num_timesteps!r}")
+        self.resume_at = num_timesteps
+
+    def _init_callback(self) -> None:
+        self.model.num_timesteps = self.resume_at
+        self.model._num_timesteps_at_start = self.resume_at  # frames per second count this session's steps only
+
+    def _on_step(self) -> bool:
+        return True
+
+
 class ScheduledEvalCallback(BaseCallback):
     """Evaluate the model (and its best candidate, if it has one) when ``num_timesteps`` passes each
     entry of ``eval_timesteps``.
@@ -122,12 +149,15 @@ class ScheduledEvalCallback(BaseCallback):
             os.makedirs(self.log_path, exist_ok=True)
             path = os.path.join(self.log_path, EVALUATIONS_FILE)
             if start > 0 and not self.timesteps and os.path.exists(path):
+                # rows after ``start`` were made in a generation the saved model does not hold (an ES saved inside a
+                # generation keeps its start): they are dropped and made again when training passes them
                 with np.load(path) as old:
-                    self.timesteps = old["timesteps"].tolist()
-                    self.results, self.ep_lengths = old["results"].tolist(), old["ep_lengths"].tolist()
+                    keep = int(np.sum(old["timesteps"] <= start))
+                    self.timesteps = old["timesteps"][:keep].tolist()
+                    self.results, self.ep_lengths = old["results"][:keep].tolist(), old["ep_lengths"][:keep].tolist()
                     if "candidate_results" in old:
-                        self.candidate_results = old["candidate_results"].tolist()
-                        self.candidate_ep_lengths = old["candidate_ep_lengths"].tolist()
+                        self.candidate_results = old["candidate_results"][:keep].tolist()
+                        self.candidate_ep_lengths = old["candidate_ep_lengths"][:keep].tolist()
 
     def _build_eval_env(self) -> None:
         factory = make_env_factory(self.training_env, self.env_factory)
