@@ -139,16 +139,23 @@ def test_curves_interpolate_seeds_evaluated_at_different_timesteps(tmp_path):
     assert written == {tmp_path / "curves_Hopper-v4.png": 2}
 
 
-def test_records_are_committed_alone(tmp_path):
-    """--commit commits the records folder only (other changes stay uncommitted); it is not caught by .gitignore."""
-    from sb3_es.benchmark import records
+def _git_repo(path):
+    """A new git repository at ``path``; returns a function running git in it (stdout)."""
 
     def git(*args):
-        return subprocess.run(["git", "-C", str(tmp_path), *args], capture_output=True, text=True, check=True).stdout
+        return subprocess.run(["git", "-C", str(path), *args], capture_output=True, text=True, check=True).stdout
 
     git("init", "-q")
     git("config", "user.email", "t@example.com")
     git("config", "user.name", "t")
+    return git
+
+
+def test_records_are_committed_alone(tmp_path):
+    """--commit commits the records folder only (other changes stay uncommitted); it is not caught by .gitignore."""
+    from sb3_es.benchmark import records
+
+    git = _git_repo(tmp_path)
     (tmp_path / "other.txt").write_text("work in progress")
     row = dict(algo="csa_es", env="ALE/Pong-v5", seed=0, budget=10, seconds=1.0, timesteps=10, median=1.0, mean=1.0,
                candidate_median=None, candidate_normalization="generation")  # fmt: skip
@@ -361,12 +368,7 @@ def test_checkpoints_are_replaced_only_by_more_steps_and_survive_a_half_done_sav
 
 
 def test_a_deleted_folder_is_committed_as_a_deletion(tmp_path):
-    def git(*args):
-        return subprocess.run(["git", "-C", str(tmp_path), *args], capture_output=True, text=True, check=True).stdout
-
-    git("init", "-q")
-    git("config", "user.email", "t@example.com")
-    git("config", "user.name", "t")
+    git = _git_repo(tmp_path)
     kept, gone = tmp_path / "runs" / "a.csv", tmp_path / "ck" / "seed_0" / "model.zip"
     for path in (kept, gone):
         path.parent.mkdir(parents=True)

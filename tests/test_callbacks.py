@@ -120,6 +120,28 @@ def test_a_reloaded_model_continues_its_count_and_drops_the_evaluations_made_aft
         ResumeTimestepsCallback(-1)
 
 
+def test_a_write_that_fails_half_way_keeps_the_previous_results_file(tmp_path, monkeypatch):
+    """The results file is replaced in one step: a write cut off (disk full, a kill) leaves the last complete file,
+    which a checkpoint copies and a resumed run reads (it was written in place, and a reader could see half a file)."""
+    model = CSAES("LinearPolicy", "CartPole-v1", population_size=4, seed=0)
+    callback = ScheduledEvalCallback([500, 10_000], log_path=str(tmp_path), n_eval_episodes=2)
+    model.learn(500, callback=callback)
+
+    def savez_cut_off(file, **arrays):
+        if hasattr(file, "write"):
+            file.write(b"PK half an archive")
+        else:
+            with open(file, "wb") as f:
+                f.write(b"PK half an archive")
+        raise OSError(28, "No space left on device")
+
+    monkeypatch.setattr(np, "savez", savez_cut_off)
+    with pytest.raises(OSError, match="No space left"):
+        callback.evaluate()
+    monkeypatch.undo()
+    assert len(np.load(tmp_path / EVALUATIONS_FILE)["timesteps"]) == 1
+
+
 class _GenerationStatistics(BaseCallback):
     """Records, at the start of every generation, the observation statistics and the best fitness so far."""
 

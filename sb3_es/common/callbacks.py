@@ -5,7 +5,7 @@ an ES calls ``on_step`` once per VecEnv step of a whole population, ARS once per
 and, for an ES, also tests the best candidate found so far (``model.best_candidate``, normalized with the
 observation statistics of its own generation, ``model.best_candidate_obs_rms``): the paper's
 "maximum episodic return" takes the better of the two (Table "stats"). Both are tested on the same
-episode seeds. Results are written after every evaluation, so a killed run keeps what it measured.
+episode seeds. Results are written (atomically) after every evaluation, so a killed run keeps what it measured.
 """
 
 from __future__ import annotations
@@ -234,7 +234,10 @@ class ScheduledEvalCallback(BaseCallback):
             if self.candidate_results:
                 arrays["candidate_results"] = np.asarray(self.candidate_results)
                 arrays["candidate_ep_lengths"] = np.asarray(self.candidate_ep_lengths)
-            np.savez(os.path.join(self.log_path, EVALUATIONS_FILE), **arrays)
+            path = os.path.join(self.log_path, EVALUATIONS_FILE)
+            with open(path + ".tmp", "wb") as f:  # replaced in one step: a kill while writing keeps the previous file
+                np.savez(f, **arrays)
+            os.replace(path + ".tmp", path)
 
     def _on_training_end(self) -> None:
         if self.eval_env is not None:
