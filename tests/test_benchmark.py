@@ -378,3 +378,18 @@ def test_a_deleted_folder_is_committed_as_a_deletion(tmp_path):
     kept.write_text("y")
     assert records.commit([kept.parent, gone.parent, tmp_path / "never"], "record, checkpoint removed")
     assert git("show", "--name-status", "--format=").split() == ["D", "ck/seed_0/model.zip", "M", "runs/a.csv"]
+
+
+def test_a_run_that_ignores_sigint_is_killed_after_the_stop_timeout(monkeypatch, capsys):
+    """A process started with SIGINT ignored (e.g. inherited from a background shell) cannot hang a stopped `run`."""
+    from sb3_es.benchmark import runs
+
+    monkeypatch.setattr(runs, "STOP_TIMEOUT", 1.0)
+    code = "import signal, time; signal.signal(signal.SIGINT, signal.SIG_IGN); print('ready', flush=True); time.sleep(60)"
+    process = subprocess.Popen([sys.executable, "-c", code, "--algo", "csa_es", "--env", "X"], stdout=subprocess.PIPE,
+                               text=True)  # fmt: skip
+    assert process.stdout.readline() == "ready\n"
+    stop = runs.Stop(runs.threading.Event())
+    stop.request()
+    assert runs._wait(process, stop) == (-9, True)
+    assert "did not stop 1 s after SIGINT: killed" in capsys.readouterr().out

@@ -121,6 +121,8 @@ _LOCK = threading.Lock()
 #: seconds a run stopped by Ctrl-C gets to save by itself before ``run`` sends it SIGINT (a terminal's Ctrl-C reaches
 #: the whole process group, and a second SIGINT would interrupt the save)
 CTRL_C_GRACE = 60.0
+#: seconds a run gets to save and exit after SIGINT before it is killed (a full CMA-ES Humanoid model is 327 MB)
+STOP_TIMEOUT = 600.0
 
 
 @dataclass
@@ -149,6 +151,12 @@ def _wait(process: subprocess.Popen, stop: Stop | None) -> tuple[int, bool]:
                 return process.wait(timeout=stop.grace), True
             except subprocess.TimeoutExpired:
                 process.send_signal(signal.SIGINT)
+            try:
+                return process.wait(timeout=STOP_TIMEOUT), True
+            except subprocess.TimeoutExpired:  # SIGINT ignored (inherited SIG_IGN) or a save that hangs: not forever
+                name = " ".join(map(str, process.args[3:7]))
+                print(f"warning: {name} did not stop {STOP_TIMEOUT:.0f} s after SIGINT: killed", flush=True)
+                process.kill()
                 return process.wait(), True
 
 
