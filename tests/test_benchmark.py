@@ -393,3 +393,15 @@ def test_a_run_that_ignores_sigint_is_killed_after_the_stop_timeout(monkeypatch,
     stop.request()
     assert runs._wait(process, stop) == (-9, True)
     assert "did not stop 1 s after SIGINT: killed" in capsys.readouterr().out
+
+
+def test_the_campaign_table_lists_the_runs_stopped_with_a_checkpoint(tmp_path):
+    from sb3_es.benchmark.report import campaign_table
+
+    rows = [dict(env="Ant-v4", algo="csa_es", seed=0, seconds=3600.0)]
+    stopped = [("csa_es", 2, 4_200_000), ("csa_es", 1, 500_000), ("ars_v2", 0, 9_990_000)]
+    progress = [dict(algo=a, env="Ant-v4", seed=s, budget=10_000_000, num_timesteps=n) for a, s, n in stopped]
+    ant = next(line for line in campaign_table(rows, progress) if line.startswith("| Ant-v4 |"))
+    # seeds in order; 99.9% is not rounded up to 100%
+    assert ant == "| Ant-v4 | 1e+07 | 1, 1.0 h (seed 1 at 5%, seed 2 at 42%) | - | - | - | (seed 0 at 99%) |"
+    assert "| Ant-v4 | 1e+07 | 1, 1.0 h | - | - | - | - |" in campaign_table(rows)

@@ -70,6 +70,12 @@ def load(checkpoint: Path) -> dict | None:
     return json.loads(path.read_text())
 
 
+def load_all(checkpoint_dir: Path) -> list[dict]:
+    """The progress of every checkpoint under ``checkpoint_dir``."""
+    found = (load(folder) for folder in sorted(Path(checkpoint_dir).glob("*/*/seed_*")) if folder.is_dir())
+    return [progress for progress in found if progress is not None]
+
+
 def save(checkpoint: Path, run_folder: Path, env: str, meta: dict, seconds: float) -> dict | None:
     """Store the state rl-zoo3 saved under ``run_folder`` as the checkpoint, if it holds more steps than the current
     one. ``meta``: the run's ``algo``, ``env``, ``seed``, ``budget``; ``seconds``: wall time spent in all segments.

@@ -58,6 +58,8 @@ def main(argv: list[str] | None = None) -> int:
     report = sub.add_parser("report", help="write summary.csv, README.md and curves")
     report.add_argument("--record-dir", default=DEFAULT_RECORD_DIR, help="folder of the per-run records ('' for none)")
     report.add_argument("--log-folder", default=None, help="also report finished runs of this log folder not yet recorded")
+    report.add_argument("--checkpoint-dir", default=DEFAULT_CHECKPOINT_DIR,
+                        help="list the runs stopped with a checkpoint here in the campaign table ('' for none)")
     report.add_argument("--out", default="docs/results")
     report.add_argument("--update-docs", default=None, metavar="ROOT",
                         help="also rewrite the generated blocks of ROOT/README.md and ROOT/docs/<algo>.md (e.g. .)")
