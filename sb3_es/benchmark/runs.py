@@ -174,7 +174,7 @@ def execute(
         shutil.rmtree(run.folder)
     run.folder.mkdir(parents=True)
     progress, resume = None, None
-    if run.checkpoint is not None and checkpoints.load(run.checkpoint) is not None:
+    if run.checkpoint is not None and run.resume_at > 0:  # plan() read the checkpoint's progress
         model, progress = checkpoints.restore(run.checkpoint, run.folder, run.env)
         if (progress["budget"], progress["seed"]) != (run.budget, run.seed):
             raise ValueError(f"checkpoint {run.checkpoint} is of budget {progress['budget']}, seed {progress['seed']}; "
