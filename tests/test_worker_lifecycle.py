@@ -53,9 +53,9 @@ import sys, threading, time
 import gymnasium as gym
 from sb3_es import CSAES
 
-class Slow(gym.Wrapper):
+class Slow(gym.Wrapper):  # every chunk lasts >= 8 s (an episode has >= 8 steps): workers are mid-chunk at the kill
     def step(self, action):
-        time.sleep(0.01)
+        time.sleep(0.5)
         return self.env.step(action)
 
 if __name__ == "__main__":
@@ -82,6 +82,7 @@ def test_workers_exit_when_their_parent_is_killed(tmp_path, threads, sig):
         time.sleep(1.0)  # workers are inside their chunk's episodes
         parent.send_signal(sig)
         parent.wait(timeout=10)
+        # a worker in the middle of its chunk must not finish it first (that can be minutes on a real task)
         assert _wait_gone(pids, 5) == [], "workers outlived their killed parent"
     finally:
         parent.kill()

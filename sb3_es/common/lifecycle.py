@@ -5,8 +5,8 @@ Helpers for :mod:`sb3_es.common.workers` (no evaluation logic here):
 - :func:`start_method`: ``fork`` while this process runs no other thread (cheap, and scripts need no
   ``if __name__ == "__main__"`` guard), else ``forkserver`` (forking a process that runs Ray's gRPC
   threads, or any other thread, can deadlock or crash the child);
-- :func:`die_with_parent` and the registry of parent pipe ends: a worker exits when its parent dies,
-  even by SIGKILL;
+- :func:`die_with_parent`, :func:`lifeline` and the registry of parent pipe ends: a worker exits when
+  the main process dies, even by SIGKILL and in the middle of an episode;
 - :func:`deferred_interrupt`: Ctrl-C (SIGINT) during a block that must not stop halfway (a strategy's
   ``tell`` and the model's bookkeeping after it) is raised when the block ends;
 - :func:`init_ray` / :func:`release_ray`: a Ray instance that sb3-es starts binds to 127.0.0.1 only,
@@ -106,12 +106,46 @@ def get_context(method: str) -> Any:
 PARENT_ENDS: set[int] = set()
 
 
-def die_with_parent(parent_pid: int | None, inherited_fds: tuple[int, ...]) -> None:
+_lifeline: tuple[int, Any, Any] | None = None  # (pid, read end, write end) of this process's lifeline pipe
+
+
+def lifeline(ctx: Any) -> Any:
+    """The read end of a pipe whose write end only this process holds: it reads EOF once this process dies.
+
+    A worker started by the forkserver is the forkserver's child, so the kernel's parent-death signal follows
+    the forkserver, which in turn waits until every worker has closed its copy of the forkserver's "alive"
+    pipe: a worker would outlive a SIGKILLed main process until its current chunk of episodes ended. Such a
+    worker watches this pipe instead (:func:`die_with_parent`). One pipe serves every pool of the process.
+
+    :param ctx: the multiprocessing context the workers start with
+    :return: a ``multiprocessing.connection.Connection`` to pass to the worker
+    """
+    global _lifeline
+    if _lifeline is None or _lifeline[0] != os.getpid():  # a forked child that starts pools gets its own
+        reader, writer = ctx.Pipe(duplex=False)
+        PARENT_ENDS.add(writer.fileno())  # a worker forked from here must not hold it
+        _lifeline = (os.getpid(), reader, writer)
+    return _lifeline[1]
+
+
+def _exit_when_closed(conn: Any) -> None:
+    try:
+        conn.recv_bytes()  # nothing is ever sent: returns (raises) only when the other end is gone
+    except (EOFError, OSError):
+        pass
+    os._exit(1)
+
+
+def die_with_parent(parent_pid: int | None, inherited_fds: tuple[int, ...], lifeline: Any = None) -> None:
     """In a new worker: close inherited parent pipe ends; on Linux be SIGKILLed when the parent dies.
 
     :param parent_pid: pid of the process that forked this one (None: not known, e.g. forkserver)
     :param inherited_fds: descriptors inherited through ``fork`` that belong to the parent
+    :param lifeline: read end from :func:`lifeline` in the main process (forkserver workers): a daemon
+        thread exits this process as soon as the main process is gone, even in the middle of an episode
     """
+    if lifeline is not None:
+        threading.Thread(target=_exit_when_closed, args=(lifeline,), name="sb3-es-lifeline", daemon=True).start()
     for fd in inherited_fds:
         try:
             os.close(fd)

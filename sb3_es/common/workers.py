@@ -158,11 +158,13 @@ class WorkerState:
         return result.returns, result.lengths, result.obs_moments, result.first_obs, result.final_infos, result.clipped_returns
 
 
-def _process_main(conn: Connection, spec_bytes: bytes, parent_pid: int | None, inherited_fds: tuple[int, ...]) -> None:
+def _process_main(
+    conn: Connection, spec_bytes: bytes, parent_pid: int | None, inherited_fds: tuple[int, ...], lifeline: Any = None
+) -> None:
     """Loop of a worker process: ("evaluate", args) -> ("ok", result) | ("error", traceback); ("close",)."""
     import signal
 
-    lifecycle.die_with_parent(parent_pid, inherited_fds)  # no orphan: exits when the parent dies, even by SIGKILL
+    lifecycle.die_with_parent(parent_pid, inherited_fds, lifeline)  # no orphan: exits when the parent dies, even by SIGKILL
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the main process's business: it closes the pool
     try:
         state = WorkerState(spec_bytes)
@@ -238,8 +240,8 @@ class ProcessWorkerPool:
         parent, child = self._ctx.Pipe()
         if self.start_method == "fork":  # the child closes every parent pipe end it inherits
             args = (child, self._spec_bytes, os.getpid(), (*lifecycle.PARENT_ENDS, parent.fileno()))
-        else:  # nothing inherited; the parent is the forkserver (which exits with this process)
-            args = (child, self._spec_bytes, None, ())
+        else:  # nothing inherited; the parent is the forkserver: watch this process's lifeline instead
+            args = (child, self._spec_bytes, None, (), lifecycle.lifeline(self._ctx))
         saved = {k: os.environ.get(k) for k in SINGLE_THREAD_ENV}
         os.environ.update(SINGLE_THREAD_ENV)  # inherited by the child at start: BLAS pinned to 1 thread
         try:
