@@ -257,9 +257,13 @@ def _folders(root):
 
 
 def _start_and_interrupt(root, signal_to):
-    """Start `run` (a Pendulum run of 5e4 steps) in its own process group; once it has made 3 evaluations, send
+    """Start `run` (a Pendulum run of 5e4 steps) in its own process group; once it has made 4 evaluations, send
     SIGINT to ``signal_to``: "group" (a terminal's Ctrl-C) or "zoo" (its rl-zoo3 process alone). Returns run's
-    exit code and output."""
+    exit code and output.
+
+    A generation is 32 episodes of 200 steps: the first three evaluations (1562, 3125, 6250 steps) fall inside the
+    first generation, and an ES stopped there saves its initial state (nothing to keep); the fourth (12500) comes
+    after the first generation's update."""
     import os
     import signal
     import time
@@ -271,7 +275,7 @@ def _start_and_interrupt(root, signal_to):
     while time.time() < deadline and runner.poll() is None:
         try:
             with np.load(evaluations) as data:
-                if len(data["timesteps"]) >= 3:
+                if len(data["timesteps"]) >= 4:
                     break
         except (OSError, ValueError, KeyError, EOFError):
             pass
