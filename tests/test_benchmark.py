@@ -333,12 +333,13 @@ def test_a_stopped_run_is_not_recorded_and_resumes_exactly_from_its_checkpoint(t
 
 def test_stop_after_checkpoints_the_runs_in_progress_and_starts_no_more(tmp_path, capsys):
     """--stop-after stops a run in progress with a checkpoint and does not start the next."""
-    args = [*PENDULUM, "--seeds", "2", "--budget-scale", "1", *_folders(tmp_path)]  # 5e5 steps: about a minute
-    assert main([*args, "--stop-after", str(12 / 3600)]) == 0  # 12 s: seed 1 is never started
+    args = [*PENDULUM, "--seeds", "2", "--budget-scale", "4", *_folders(tmp_path)]  # 2e6 steps: >= 1 min
+    # 30 s: past rl-zoo3's start (10-15 s on a loaded machine) and the first generation; seed 1 is never started
+    assert main([*args, "--stop-after", str(30 / 3600)]) == 0
     out = capsys.readouterr().out
     assert "seed 1: not started (stopped)" in out and "seed 0: stopped; checkpoint at" in out, out
     first = checkpoints.load(checkpoints.checkpoint_path(tmp_path / "ck", "csa_es", "Pendulum-v1", 0))
-    assert first is not None and 0 < first["num_timesteps"] < 500_000
+    assert first is not None and 0 < first["num_timesteps"] < 2_000_000
     assert main([*args, "--dry-run"]) == 0
     assert "2 to do with 1 jobs (1 from their checkpoints)" in capsys.readouterr().out
     with pytest.raises(ValueError, match=r"--stop-after must be > 0, got 0\.0"):
