@@ -270,6 +270,25 @@ def test_lazy_eigendecomposition_interval():
     assert changes == [expected, 2 * expected]
 
 
+def test_cma_samples_what_csa_samples_until_it_adopts_a_decomposition():
+    """CMA-ES samples with B D = I until it adopts its first eigendecomposition (lazy update), and its step size
+    follows the same cumulative path as CSA-ES's (one template, the same constants): with the same seed and the
+    same fitness it asks for the very same candidates until then. (So a short run at large n, e.g. Atari RAM at
+    n = 2304, where the first adoption comes after 8 generations, repeats CSA-ES's run exactly.)"""
+    n = 200
+    csa, cma = CSAStrategy(n, 0.5, population_size=8, seed=3), CMAStrategy(n, 0.5, population_size=8, seed=3)
+    same = []
+    for _ in range(3 * cma.eigen_interval):
+        x_csa, x_cma = csa.ask(), cma.ask()
+        same.append(np.array_equal(x_csa, x_cma))
+        identity = np.array_equal(cma.B, np.eye(n)) and np.array_equal(cma.D, np.ones(n))
+        assert same[-1] == identity
+        csa.tell(x_csa, sphere(x_csa))
+        cma.tell(x_cma, sphere(x_cma))
+    assert same[: cma.eigen_interval] == [True] * cma.eigen_interval and not same[-1]
+    cma.close()
+
+
 def test_covariance_is_symmetric_positive_and_consistent_with_b_d():
     es = CMAStrategy(5, 0.5, seed=0)
     minimize(es, ellipsoid, 500, target=0)
