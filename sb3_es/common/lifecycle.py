@@ -27,6 +27,7 @@ import socket
 import sys
 import threading
 from collections.abc import Iterator
+from multiprocessing.connection import Connection
 from typing import Any
 
 #: modules the forkserver imports once, so that each worker forked from it starts fast
@@ -106,10 +107,10 @@ def get_context(method: str) -> Any:
 PARENT_ENDS: set[int] = set()
 
 
-_lifeline: tuple[int, Any, Any] | None = None  # (pid, read end, write end) of this process's lifeline pipe
+_lifeline: tuple[int, Connection, Connection] | None = None  # (pid, read end, write end) of this process's lifeline pipe
 
 
-def lifeline(ctx: Any) -> Any:
+def lifeline(ctx: Any) -> Connection:
     """The read end of a pipe whose write end only this process holds: it reads EOF once this process dies.
 
     A worker started by the forkserver is the forkserver's child, so the kernel's parent-death signal follows
@@ -118,7 +119,7 @@ def lifeline(ctx: Any) -> Any:
     worker watches this pipe instead (:func:`die_with_parent`). One pipe serves every pool of the process.
 
     :param ctx: the multiprocessing context the workers start with
-    :return: a ``multiprocessing.connection.Connection`` to pass to the worker
+    :return: the read end, to pass to the worker
     """
     global _lifeline
     if _lifeline is None or _lifeline[0] != os.getpid():  # a forked child that starts pools gets its own
@@ -128,7 +129,7 @@ def lifeline(ctx: Any) -> Any:
     return _lifeline[1]
 
 
-def _exit_when_closed(conn: Any) -> None:
+def _exit_when_closed(conn: Connection) -> None:
     try:
         conn.recv_bytes()  # nothing is ever sent: returns (raises) only when the other end is gone
     except (EOFError, OSError):
@@ -136,7 +137,7 @@ def _exit_when_closed(conn: Any) -> None:
     os._exit(1)
 
 
-def die_with_parent(parent_pid: int | None, inherited_fds: tuple[int, ...], lifeline: Any = None) -> None:
+def die_with_parent(parent_pid: int | None, inherited_fds: tuple[int, ...], lifeline: Connection | None = None) -> None:
     """In a new worker: close inherited parent pipe ends; on Linux be SIGKILLed when the parent dies.
 
     :param parent_pid: pid of the process that forked this one (None: not known, e.g. forkserver)

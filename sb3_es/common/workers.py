@@ -159,7 +159,11 @@ class WorkerState:
 
 
 def _process_main(
-    conn: Connection, spec_bytes: bytes, parent_pid: int | None, inherited_fds: tuple[int, ...], lifeline: Any = None
+    conn: Connection,
+    spec_bytes: bytes,
+    parent_pid: int | None,
+    inherited_fds: tuple[int, ...],
+    lifeline: Connection | None = None,
 ) -> None:
     """Loop of a worker process: ("evaluate", args) -> ("ok", result) | ("error", traceback); ("close",)."""
     import signal
