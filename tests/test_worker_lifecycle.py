@@ -49,7 +49,7 @@ def _kill(pids):
 
 # ---------------------------------------------------------------------------------------------- orphans (item 7)
 _PARENT = """
-import sys, threading, time
+import os, sys, threading, time
 import gymnasium as gym
 from sb3_es import CSAES
 
@@ -59,17 +59,32 @@ class Slow(gym.Wrapper):  # every chunk lasts >= 8 s (an episode has >= 8 steps)
         return self.env.step(action)
 
 if __name__ == "__main__":
-    if sys.argv[1] == "thread":  # a running thread: workers start with forkserver
+    if sys.argv[1] != "none":  # a running thread: workers start with forkserver
         threading.Thread(target=time.sleep, args=(3600,), daemon=True).start()
     model = CSAES("LinearPolicy", "CartPole-v1", population_size=4, n_workers=2,
                   env_factory=lambda: Slow(gym.make("CartPole-v1")))
     pool = model._workers()
-    print(getattr(pool, "start_method", "fork"), *pool.pids, flush=True)
+    child = []
+    if sys.argv[1] == "thread+fork":  # the user's own forked child (e.g. a logger) inherits this process's pipes
+        pid = os.fork()
+        if pid == 0:
+            time.sleep(60)
+            os._exit(0)
+        child.append(pid)
+    print(getattr(pool, "start_method", "fork"), *pool.pids, *child, flush=True)
     model.learn(10**7)  # busy in episodes when the parent is killed
 """
 
 
-@pytest.mark.parametrize(("threads", "sig"), [("none", signal.SIGKILL), ("none", signal.SIGTERM), ("thread", signal.SIGKILL)])
+@pytest.mark.parametrize(
+    ("threads", "sig"),
+    [
+        ("none", signal.SIGKILL),
+        ("none", signal.SIGTERM),
+        ("thread", signal.SIGKILL),
+        ("thread+fork", signal.SIGKILL),
+    ],
+)
 def test_workers_exit_when_their_parent_is_killed(tmp_path, threads, sig):
     script = tmp_path / "parent.py"
     script.write_text(_PARENT)
@@ -78,12 +93,14 @@ def test_workers_exit_when_their_parent_is_killed(tmp_path, threads, sig):
     try:
         method, *pids = parent.stdout.readline().split()
         pids = [int(p) for p in pids]
-        assert len(pids) == 2 and method == ("fork" if threads == "none" else "forkserver")
+        workers, others = pids[:2], pids[2:]  # others: the user's forked child, alive after the parent's death
+        assert len(others) == (threads == "thread+fork") and method == ("fork" if threads == "none" else "forkserver")
         time.sleep(1.0)  # workers are inside their chunk's episodes
         parent.send_signal(sig)
         parent.wait(timeout=10)
         # a worker in the middle of its chunk must not finish it first (that can be minutes on a real task)
-        assert _wait_gone(pids, 5) == [], "workers outlived their killed parent"
+        assert _wait_gone(workers, 5) == [], "workers outlived their killed parent"
+        assert all(_alive(p) for p in others)
     finally:
         parent.kill()
         parent.wait()

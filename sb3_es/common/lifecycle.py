@@ -116,7 +116,8 @@ def lifeline(ctx: Any) -> Connection:
     A worker started by the forkserver is the forkserver's child, so the kernel's parent-death signal follows
     the forkserver, which in turn waits until every worker has closed its copy of the forkserver's "alive"
     pipe: a worker would outlive a SIGKILLed main process until its current chunk of episodes ended. Such a
-    worker watches this pipe instead (:func:`die_with_parent`). One pipe serves every pool of the process.
+    worker watches this pipe instead (:func:`die_with_parent`). One pipe serves every pool of the process;
+    every process forked from this one closes its copy of the write end at once (:func:`os.register_at_fork`).
 
     :param ctx: the multiprocessing context the workers start with
     :return: the read end, to pass to the worker
@@ -124,9 +125,22 @@ def lifeline(ctx: Any) -> Connection:
     global _lifeline
     if _lifeline is None or _lifeline[0] != os.getpid():  # a forked child that starts pools gets its own
         reader, writer = ctx.Pipe(duplex=False)
-        PARENT_ENDS.add(writer.fileno())  # a worker forked from here must not hold it
         _lifeline = (os.getpid(), reader, writer)
     return _lifeline[1]
+
+
+def _drop_lifeline() -> None:
+    """In every child forked from this process (ours or the user's): close its copy of the lifeline's write end.
+
+    A forked child that held it (a user's logger, a data loader, a fork-started worker) would keep the pipe
+    open after the main process died, and the forkserver workers would run on as long as that child lives.
+    """
+    if _lifeline is not None and _lifeline[0] != os.getpid():
+        _lifeline[2].close()  # through the Connection: it never closes the descriptor (number) again later
+
+
+if hasattr(os, "register_at_fork"):  # POSIX
+    os.register_at_fork(after_in_child=_drop_lifeline)
 
 
 def _exit_when_closed(conn: Connection) -> None:
