@@ -94,7 +94,8 @@ def test_workers_exit_when_their_parent_is_killed(tmp_path, threads, sig):
         method, *pids = parent.stdout.readline().split()
         pids = [int(p) for p in pids]
         workers, others = pids[:2], pids[2:]  # others: the user's forked child, alive after the parent's death
-        assert len(others) == (threads == "thread+fork") and method == ("fork" if threads == "none" else "forkserver")
+        assert len(workers) == 2 and len(others) == (threads == "thread+fork")
+        assert method == ("fork" if threads == "none" else "forkserver")
         time.sleep(1.0)  # workers are inside their chunk's episodes
         parent.send_signal(sig)
         parent.wait(timeout=10)

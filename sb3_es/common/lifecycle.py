@@ -135,7 +135,7 @@ def _drop_lifeline() -> None:
     A forked child that held it (a user's logger, a data loader, a fork-started worker) would keep the pipe
     open after the main process died, and the forkserver workers would run on as long as that child lives.
     """
-    if _lifeline is not None and _lifeline[0] != os.getpid():
+    if _lifeline is not None:  # always the parent's here (a child's own one is made only after the fork)
         _lifeline[2].close()  # through the Connection: it never closes the descriptor (number) again later
 
 
