@@ -17,9 +17,11 @@ from sb3_es.common.callbacks import EVALUATIONS_FILE
 
 def test_run_then_report(tmp_path, capsys):
     logs, out, records = tmp_path / "logs", tmp_path / "results", tmp_path / "records"
+    # its own checkpoint folder: the default is the campaign's committed one, whose runs in progress come and go
+    no_checkpoints = ["--checkpoint-dir", str(tmp_path / "checkpoints")]
     args = ["run", "--algos", "csa_es", "ars_v1", "--envs", "CartPole-v1", "--seeds", "2", "--jobs", "2",
             "--budget-scale", "0.004", "--n-evaluations", "2", "--eval-episodes", "3", "--log-folder", str(logs),
-            "--record-dir", str(records), "--timings"]  # fmt: skip
+            "--record-dir", str(records), *no_checkpoints, "--timings"]  # fmt: skip
     assert main(args) == 0
     done = sorted(logs.glob("*/*/seed_*/done.json"))
     assert len(done) == 4 and json.loads(done[0].read_text())["budget"] == 2000
@@ -69,7 +71,7 @@ def test_run_then_report(tmp_path, capsys):
     assert "6 runs, 4 already done, 2 to do" in printed and "estimated wall time" in printed and "never timed" not in printed
     assert not (logs / "csa_es" / "CartPole-v1" / "seed_2").exists()
 
-    assert main(["report", "--record-dir", str(records), "--out", str(out)]) == 0
+    assert main(["report", "--record-dir", str(records), "--out", str(out), *no_checkpoints]) == 0
     with open(out / "summary.csv") as f:
         rows = list(csv.DictReader(f))
     assert list(rows[0]) == SUMMARY_FIELDS
@@ -92,7 +94,7 @@ def test_run_then_report(tmp_path, capsys):
     (root / "README.md").write_text("# intro\n<!-- headline:start -->\nold table\n<!-- headline:end -->\nkept\n")
     for algo in ("csa_es", "sep_cma_es", "cma_es"):
         (root / "docs" / f"{algo}.md").write_text(f"# {algo}\n<!-- results:start -->\nold\n<!-- results:end -->\nend\n")
-    assert main(["report", "--record-dir", str(records), "--out", str(out), "--update-docs", str(root)]) == 0
+    assert main(["report", "--record-dir", str(records), "--out", str(out), *no_checkpoints, "--update-docs", str(root)]) == 0
     readme = (root / "README.md").read_text()
     assert readme.startswith("# intro\n<!-- headline:start -->\n| env | CSA-ES |")
     assert readme.endswith("<!-- headline:end -->\nkept\n")
@@ -104,13 +106,13 @@ def test_run_then_report(tmp_path, capsys):
     (root / "docs" / "csa_es.md").write_text(old_page)
     (root / "docs" / "cma_es.md").write_text("no markers\n")
     with pytest.raises(ValueError, match=r"cma_es.md must contain exactly one '<!-- results:start -->'"):
-        main(["report", "--record-dir", str(records), "--out", str(out), "--update-docs", str(root)])
+        main(["report", "--record-dir", str(records), "--out", str(out), *no_checkpoints, "--update-docs", str(root)])
     assert (root / "docs" / "csa_es.md").read_text() == old_page  # every file is checked before any is written
 
     # the report can be regenerated from the committed compact CSV alone
     before = (out / "summary.csv").read_text()
     (out / "summary.csv").unlink()
-    assert main(["report", "--record-dir", str(tmp_path / "nothing"), "--out", str(out)]) == 0
+    assert main(["report", "--record-dir", str(tmp_path / "nothing"), "--out", str(out), *no_checkpoints]) == 0
     assert (out / "summary.csv").read_text() == before
 
 
