@@ -22,6 +22,7 @@ from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.vec_env import VecNormalize
 
 from sb3_es import CMAES, CSAES, SepCMAES
+from sb3_es.common import obs_statistics
 from sb3_es.common.base_es import STRATEGY_STATE_FILE
 
 ALGOS = [CSAES, SepCMAES, CMAES]
@@ -152,30 +153,44 @@ def test_save_after_an_interrupted_generation_resumes_exactly(how, n_workers, tm
     np.testing.assert_array_equal(model.strategy.mean, reference.strategy.mean)
 
 
-def test_ctrl_c_inside_tell_finishes_the_update_then_stops(tmp_path):
-    """SIGINT while the strategy updates (between the mean and the covariance update) must not leave a
-    half-updated strategy: the update ends, then learn raises KeyboardInterrupt, and training resumes exactly."""
+@pytest.mark.parametrize("where", ["tell", "obs_statistics"])
+def test_ctrl_c_inside_the_update_finishes_it_then_stops(where, tmp_path, monkeypatch):
+    """SIGINT while the generation's results are applied must not leave a half-applied generation: not in the
+    strategy's update (between the mean and the covariance update), and not between the VecNormalize statistics and
+    the strategy (before, SIGINT right after the statistics merged dropped the generation but kept its observations in
+    VecNormalize, so a benchmark run stopped there resumed to other evaluations). The update ends, then learn raises
+    KeyboardInterrupt, and training resumes exactly."""
     total = 2400
     reference = SepCMAES("LinearPolicy", _normalized(), population_size=4, seed=7)
     reference.learn(total)
     model = SepCMAES("LinearPolicy", _normalized(), population_size=4, seed=7)
-    adapt_shape = model.strategy._adapt_shape
 
-    def interrupted_adapt_shape(*args):
-        if model.strategy.generation == 1:
-            os.kill(os.getpid(), signal.SIGINT)  # the default handler raises KeyboardInterrupt at once
-        return adapt_shape(*args)
+    def interrupting(step):  # SIGINT at the end of the step's second call (in the second generation)
+        calls = []
 
-    model.strategy._adapt_shape = interrupted_adapt_shape
+        def wrapped(*args):
+            result = step(*args)
+            calls.append(None)
+            if len(calls) == 2:
+                os.kill(os.getpid(), signal.SIGINT)  # the default handler raises KeyboardInterrupt at once
+            return result
+
+        return wrapped
+
+    if where == "tell":
+        model.strategy._adapt_shape = interrupting(model.strategy._adapt_shape)
+    else:
+        monkeypatch.setattr(obs_statistics, "merge_obs_moments", interrupting(obs_statistics.merge_obs_moments))
     previous = signal.signal(signal.SIGINT, signal.default_int_handler)  # a background job starts with SIGINT ignored
     try:
         with pytest.raises(KeyboardInterrupt):
             model.learn(total)
     finally:
         restored = signal.signal(signal.SIGINT, previous)
+        monkeypatch.undo()
     assert model.strategy.generation == 2 and model.num_timesteps == 1600  # the second generation was completed
     assert restored is signal.default_int_handler  # learn put the handler back
-    del model.strategy._adapt_shape
+    model.strategy.__dict__.pop("_adapt_shape", None)
     model.save(tmp_path / "model")
     model.get_env().save(str(tmp_path / "vecnormalize.pkl"))
     _resume_and_compare(SepCMAES, tmp_path / "model.zip", tmp_path / "vecnormalize.pkl", reference, 1, total)

@@ -359,9 +359,12 @@ class BaseES(BaseAlgorithm):
         if steps.dropped:
             return False
         non_finite = self._drop_non_finite_obs(result)
-        update_obs_statistics(vec_normalize, result)
-        with deferred_interrupt():  # Ctrl-C inside tell would leave a half-updated strategy
+        # the strategy and the VecNormalize statistics take the generation together: Ctrl-C inside tell would leave a
+        # half-updated strategy, and between the two a dropped generation whose observations stay in the statistics
+        # (tell ranks with the frozen ``obs_rms``, so the statistics may follow it; an error in tell merges nothing)
+        with deferred_interrupt():
             self._tell(candidates, result, obs_rms, non_finite)
+            update_obs_statistics(vec_normalize, result)
         return not steps.stopped
 
     # ------------------------------------------------------------------ workers
