@@ -228,6 +228,25 @@ def test_a_single_seed_shows_no_spread_and_reads_seed_in_the_singular(tmp_path):
     assert "| Ant-v4 | CMA-ES | 2 | 1e+07 | 10001 (1) | 10001 (1) | 2819 |" in table
 
 
+def test_the_headline_lists_envs_run_only_at_a_reduced_budget_labelled():
+    """The README's table has a row for every env with runs: at the paper's budget where there are any, else (Atari
+    today) the reduced-budget runs, marked as such in the env's cell."""
+    from sb3_es.benchmark.report import headline_table, summarize
+
+    def runs(env, algo, budget, value):
+        return [dict(env=env, algo=algo, seed=seed, timesteps=budget, median=value + 10 * seed, candidate_median=None,
+                     budget=budget, wall_time=1.0) for seed in (0, 1)]  # fmt: skip
+
+    rows = runs("Ant-v4", "csa_es", int(1e7), 3000.0) + runs("Ant-v4", "cma_es", int(1e6), 9000.0)
+    rows += runs("ALE/Pong-v5", "csa_es", int(1e6), -18.0) + runs("ALE/Pong-v5", "cma_es", int(1e6), -2.0)
+    rows += runs("ALE/SpaceInvaders-v5", "csa_es", int(1e6), 900.0) + runs("ALE/SpaceInvaders-v5", "cma_es", int(2e6), 800.0)
+    lines = headline_table(summarize(rows)).splitlines()
+    assert lines[2] == "| Ant-v4 | 3005 ± 5 | 2647 | - | 2819 |"  # its reduced CMA-ES runs are not beside the full ones
+    assert lines[3] == "| ALE/Pong-v5, 1e+06 (**reduced**, 0.05x paper) | -13 ± 5 | 6 | 3 ± 5 | 7 |"
+    assert lines[4].startswith("| ALE/SpaceInvaders-v5, **reduced** budgets (full tables) | 905 ± 5 |")
+    assert len(lines) == 5
+
+
 def test_a_never_timed_run_is_guessed_from_its_env_before_its_algo(tmp_path):
     # measured: sep-CMA-ES on Humanoid and (much slower per step) CSA-ES on an Atari game; a CSA-ES Humanoid run is
     # guessed from Humanoid, not from Atari (which made --max-hours refuse runs that fit several times over)

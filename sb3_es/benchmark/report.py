@@ -270,13 +270,21 @@ def restarts_table(summary: list[dict], restarts_csv: Path) -> list[str]:
 
 def headline_table(summary: list[dict]) -> str:
     """The compact table of the top-level README: paper's metric, mean +- std over seeds, beside the paper's value,
-    for the runs made at the paper's budget."""
+    for the runs made at the paper's budget; an env with runs at a reduced budget only (Atari) comes after them,
+    its budget in its env cell."""
     algos = [a for a in ("csa_es", "sep_cma_es", "cma_es", "ars_v1", "ars_v2") if any(r["algo"] == a for r in summary)]
     cells = {(r["env"], r["algo"]): r for r in summary if _at_paper_budget(r)}
-    envs = [e for e in PAPER if any((e, a) in cells for a in algos)]
+    full = {env for env, _ in cells}
+    reduced = {(r["env"], r["algo"]): r for r in summary if r["env"] not in full and r["algo"] in algos}
+    cells.update(reduced)
+    envs = [e for e in PAPER if e in full] + [e for e in PAPER if e not in full and any((e, a) in cells for a in algos)]
     lines = ["| env | " + " | ".join(f"{PAPER_LABELS[a]} | paper" for a in algos) + " |", "|---" * (1 + 2 * len(algos)) + "|"]
     for env in envs:
-        row = [env]
+        budgets = {_budget_cell(cells[(env, a)]) for a in algos if (env, a) in cells}
+        if env in full:
+            row = [env]
+        else:  # one budget for the row, or a pointer to the full tables where the algorithms' budgets differ
+            row = [f"{env}, {budgets.pop()}" if len(budgets) == 1 else f"{env}, **reduced** budgets (full tables)"]
         for algo in algos:
             r = cells.get((env, algo))
             if r is None:
