@@ -275,15 +275,13 @@ def headline_table(summary: list[dict]) -> str:
     algos = [a for a in ("csa_es", "sep_cma_es", "cma_es", "ars_v1", "ars_v2") if any(r["algo"] == a for r in summary)]
     cells = {(r["env"], r["algo"]): r for r in summary if _at_paper_budget(r)}
     full = {env for env, _ in cells}
-    reduced = {(r["env"], r["algo"]): r for r in summary if r["env"] not in full and r["algo"] in algos}
-    cells.update(reduced)
+    cells.update({(r["env"], r["algo"]): r for r in summary if r["env"] not in full and r["algo"] in algos})
     envs = [e for e in PAPER if e in full] + [e for e in PAPER if e not in full and any((e, a) in cells for a in algos)]
     lines = ["| env | " + " | ".join(f"{PAPER_LABELS[a]} | paper" for a in algos) + " |", "|---" * (1 + 2 * len(algos)) + "|"]
     for env in envs:
-        budgets = {_budget_cell(cells[(env, a)]) for a in algos if (env, a) in cells}
-        if env in full:
-            row = [env]
-        else:  # one budget for the row, or a pointer to the full tables where the algorithms' budgets differ
+        row = [env]
+        if env not in full:  # one budget for the row, or a pointer to the full tables where the algorithms' budgets differ
+            budgets = {_budget_cell(cells[(env, a)]) for a in algos if (env, a) in cells}
             row = [f"{env}, {budgets.pop()}" if len(budgets) == 1 else f"{env}, **reduced** budgets (full tables)"]
         for algo in algos:
             r = cells.get((env, algo))
