@@ -22,6 +22,7 @@ import time
 import warnings
 
 import numpy as np
+from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.vec_env import VecEnv, VecNormalize
 
@@ -69,14 +70,49 @@ def raw_steps_per_second(env_id: str, n_envs: int, seconds: float) -> float:
     return steps / (time.perf_counter() - start)
 
 
-def learn_steps_per_second(make_model, seconds: float) -> float:
-    """Train in chunks until ``seconds`` have passed; steps/s over the whole time (setup excluded)."""
+class _TimeUp(Exception):
+    pass
+
+
+class _StopAfter(BaseCallback):
+    """Stop ``learn`` once ``seconds`` have passed since the first step; remember steps and time at that step.
+
+    :param seconds: measuring time
+    :param raise_when_done: raise :class:`_TimeUp` instead of returning False (sb3-contrib's ARS ignores the
+        return value of ``on_step``)
+    """
+
+    def __init__(self, seconds: float, raise_when_done: bool = False) -> None:
+        super().__init__()
+        self.seconds, self.raise_when_done = seconds, raise_when_done
+        self.start: float | None = None
+        self.steps_at_start = 0
+
+    def _on_step(self) -> bool:
+        now = time.perf_counter()
+        if self.start is None:
+            self.start, self.steps_at_start = now, self.model.num_timesteps
+        if now - self.start < self.seconds:
+            return True
+        if self.raise_when_done:
+            raise _TimeUp
+        return False
+
+
+def learn_steps_per_second(make_model, seconds: float, raise_when_done: bool = False) -> float:
+    """Steps/s of one ``learn`` call stopped by a callback after ``seconds`` (setup before its first step excluded).
+
+    One call, as a user trains: chunks of ``learn(5000)`` would add a ``learn`` setup (a seeded reset of every env)
+    per chunk and cut generations that are longer than a chunk (a Boxing generation of 16 is ~28 000 steps).
+    """
     model = make_model()
     model.learn(2000)  # warm-up (imports, first allocations)
-    start, steps_at_start = time.perf_counter(), model.num_timesteps
-    while time.perf_counter() - start < seconds:
-        model.learn(5000, reset_num_timesteps=False)
-    return (model.num_timesteps - steps_at_start) / (time.perf_counter() - start)
+    stop = _StopAfter(seconds, raise_when_done)
+    try:
+        model.learn(10**12, callback=stop, reset_num_timesteps=False)
+    except _TimeUp:
+        pass
+    return (model.num_timesteps - stop.steps_at_start) / (time.perf_counter() - stop.start)
 
 
 def main() -> None:
@@ -108,7 +144,7 @@ def main() -> None:
         ars = float("nan")
         if ARS is not None:
             ars = learn_steps_per_second(lambda env_id=env_id: ARS("LinearPolicy", make_env(env_id, 1), seed=0, verbose=0),
-                                         args.seconds)  # fmt: skip
+                                         args.seconds, raise_when_done=True)  # fmt: skip
         rows.append((env_id, n_envs, raw, es, ars))
         print(f"{env_id:<16}{n_envs:>7}{raw:>10.0f}  " + "".join(f"{es[a]:>12.0f}" for a in args.algos) + f"{ars:>10.0f}")
     print("\nratios (training / raw, training / ARS):")

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from typing import Any
+
 import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
@@ -12,6 +14,13 @@ class RamScaleWrapper(gym.ObservationWrapper, gym.utils.RecordConstructorArgs):
 
     Use with ``gym.make("ALE/Pong-v5", obs_type="ram", frameskip=4, repeat_action_probability=0.0)``. It records
     its (empty) constructor arguments in the env spec, so that workers and the evaluation callback can rebuild it.
+
+    Seeded resets: ale-py reloads the ROM on every ``reset(seed=...)`` (0.26-0.43 s per reset with ale-py 0.12,
+    about 3% of a Boxing episode's time, 2 hours over the paper's 20 000 Boxing episodes), and the ES seed every
+    episode. Without sticky actions (``repeat_action_probability=0``) and with a fixed integer frameskip, ALE uses
+    no randomness, so an episode depends on neither the seed nor the episodes before it (``tests/test_zoo.py``
+    checks this on five games). In that setting only the first seeded reset is passed on to the ALE; later seeds
+    are dropped. With sticky actions or a random frameskip every seed is passed on.
 
     :param env: an environment with a uint8 Box observation space (Atari RAM)
     """
@@ -26,6 +35,24 @@ class RamScaleWrapper(gym.ObservationWrapper, gym.utils.RecordConstructorArgs):
                 f"(make the env with obs_type='ram'), got {space!r}"
             )
         self.observation_space = spaces.Box(-1.0, 1.0, space.shape, np.float32)
+        #: the episodes of this ALE env do not depend on the seed: seed it once (see the class docstring)
+        self.seed_once = _episodes_ignore_seed(env)
+        self._seeded = False
+
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None) -> tuple[np.ndarray, dict[str, Any]]:
+        if seed is not None and self.seed_once:
+            seed, self._seeded = (None if self._seeded else seed), True
+        return super().reset(seed=seed, options=options)
 
     def observation(self, observation: np.ndarray) -> np.ndarray:
-        return (observation.astype(np.float32) / 127.5 - 1.0).astype(np.float32)
+        return observation.astype(np.float32) / np.float32(127.5) - np.float32(1.0)
+
+
+def _episodes_ignore_seed(env: gym.Env) -> bool:
+    """Whether ``env`` is an ALE env without randomness: no sticky actions and a fixed integer frameskip."""
+    unwrapped = env.unwrapped
+    ale = getattr(unwrapped, "ale", None)
+    if ale is None or not hasattr(ale, "getFloat"):
+        return False
+    frameskip = getattr(unwrapped, "_frameskip", None)  # ale-py's AtariEnv: an int, or a (low, high) range drawn per step
+    return ale.getFloat("repeat_action_probability") == 0.0 and isinstance(frameskip, int)

@@ -397,6 +397,60 @@ def test_ram_wrapper_scales_and_refuses_pixels():
         RamScaleWrapper(gym.make("ALE/Pong-v5"))
 
 
+@pytest.mark.parametrize("game", ["Boxing", "Pong", "SpaceInvaders", "Seaquest", "Qbert"])
+def test_ale_episodes_without_sticky_actions_depend_on_neither_seed_nor_history(game):
+    # what lets RamScaleWrapper seed the ALE only once: the same actions give the same observations and rewards
+    # after reset(seed=1), reset(seed=2) and an unseeded reset that follows other episodes
+    pytest.importorskip("ale_py")
+    import ale_py
+
+    gym.register_envs(ale_py)
+    env = gym.make(f"ALE/{game}-v5", obs_type="ram", frameskip=4, repeat_action_probability=0.0)
+    actions = np.random.default_rng(0).integers(env.action_space.n, size=400)
+
+    def episode(seed):
+        trace = [env.reset(seed=seed)[0]]
+        for action in actions:
+            obs, reward, terminated, truncated, _ = env.step(action)
+            trace.append(np.append(obs, reward))
+            if terminated or truncated:
+                break
+        return np.concatenate(trace)
+
+    first = episode(1)
+    np.testing.assert_array_equal(episode(2), first)
+    np.testing.assert_array_equal(episode(None), first)
+    env.close()
+
+
+def test_ram_wrapper_seeds_a_deterministic_ale_once(monkeypatch):
+    pytest.importorskip("ale_py")
+    import ale_py
+
+    from sb3_es.wrappers import RamScaleWrapper
+
+    gym.register_envs(ale_py)
+    loads = {}
+    for sticky in (0.0, 0.25):
+        env = RamScaleWrapper(gym.make("ALE/Pong-v5", obs_type="ram", frameskip=4, repeat_action_probability=sticky))
+        load_game = env.unwrapped.load_game
+        loads[sticky] = 0
+
+        def counting_load_game(sticky=sticky, load_game=load_game):
+            loads[sticky] += 1
+            load_game()
+
+        monkeypatch.setattr(env.unwrapped, "load_game", counting_load_game)
+        assert env.seed_once == (sticky == 0.0)
+        observations = [env.reset(seed=seed)[0] for seed in (3, 4, 5)]
+        np.testing.assert_array_equal(observations[0], observations[2])
+        env.close()
+    # the ROM reload of a seeded reset (0.3-0.4 s) happens once without sticky actions, at every seed with them
+    assert loads == {0.0: 1, 0.25: 3}
+    stochastic_skip = RamScaleWrapper(gym.make("ALE/Pong-v5", obs_type="ram", frameskip=(2, 5), repeat_action_probability=0.0))
+    assert not stochastic_skip.seed_once
+
+
 def test_ram_wrapper_is_rebuilt_for_workers_and_evaluation():
     # the zoo's Atari setting: the evaluation callback and the workers rebuild the env from its spec
     pytest.importorskip("ale_py")
