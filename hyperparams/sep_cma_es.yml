@@ -8,7 +8,7 @@
 # same settings.
 # Restarts (beyond the paper, off in every entry below): add `restarts: 'ipop'` (or 'bipop') and
 # optionally `restart_kwargs: {restart_from: 'best', stagnation_generations: 30}` to an entry, or pass
-# -params restarts:"'ipop'" on the command line; see docs/index.md, section "Restarts".
+# -params restarts:"'ipop'" on the command line; see docs/restarts.md.
 
 # Any env without an entry of its own (rl-zoo3 falls back to "default"): observation normalization on,
 # sigma0 0.1 (the paper's value for its classic-control, Box2D and Swimmer tasks; it used 0.05 for the other

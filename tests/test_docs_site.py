@@ -119,7 +119,8 @@ def test_no_internal_link_or_image_is_broken(site):
 def test_the_pages_link_each_other_as_in_the_markdown(site):
     """Spot checks that the Markdown links became links between the built pages (not .md files, not plain text)."""
     links = {url for _, url in site["csa_es.html"].links}
-    assert {"index.html#restarts", "results/README.html"} <= links
+    assert {"restarts.html", "results/README.html", "leaderboard.html#the-headline-table"} <= links
+    assert "restarts.html" in {url for _, url in site["index.html"].links}
     assert "zoo.html#the-paper-s-settings" in links  # docutils' id for zoo.md#the-papers-settings
     assert {"the-papers-settings", "the-paper-s-settings"} <= site["zoo.html"].ids  # GitHub's anchor works too
     assert "curves_Hopper-v4.png" in " ".join(url for _, url in site["results/README.html"].links)
