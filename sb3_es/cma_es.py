@@ -1,6 +1,9 @@
 """CMA-ES as an SB3 algorithm."""
 
+from typing import Any
+
 from sb3_es.common.base_es import BaseES
+from sb3_es.common.decomposition_thread import THREADS
 from sb3_es.strategies import CMAStrategy
 
 
@@ -16,3 +19,8 @@ class CMAES(BaseES):
     """
 
     strategy_class = CMAStrategy
+
+    def _strategy_options(self) -> dict[str, Any]:
+        """From ``BACKGROUND_MIN_N`` weights on, the eigendecompositions run in a thread while the next generations
+        are evaluated (:mod:`sb3_es.common.decomposition_thread`); the results are those of the schedule alone."""
+        return {"decomposition_executor": THREADS}

@@ -17,6 +17,7 @@ import pytest
 from threadpoolctl import threadpool_info
 
 import sb3_es.strategies.cma as cma_module
+from sb3_es.common.decomposition_thread import THREADS
 from sb3_es.strategies import CMAStrategy, RestartStrategy
 
 N, LAMBDA = 200, 8  # eigen_interval 5
@@ -76,7 +77,7 @@ def trajectory(es, generations):
 
 
 def test_decomposition_is_adopted_one_interval_after_its_snapshot(background):
-    es = CMAStrategy(N, 0.5, population_size=LAMBDA, seed=0)
+    es = CMAStrategy(N, 0.5, population_size=LAMBDA, seed=0, decomposition_executor=THREADS)
     interval = es.eigen_interval
     assert es._background and interval == 5
     for _ in range(interval):
@@ -87,7 +88,7 @@ def test_decomposition_is_adopted_one_interval_after_its_snapshot(background):
     _, changes = trajectory(es, 2 * interval)
     assert changes == [2 * interval, 3 * interval]
     # B, D adopted at 3 I decompose the C of generation 2 I; check the first one on a fresh run
-    es2 = CMAStrategy(N, 0.5, population_size=LAMBDA, seed=0)
+    es2 = CMAStrategy(N, 0.5, population_size=LAMBDA, seed=0, decomposition_executor=THREADS)
     for _ in range(2 * interval):
         step(es2)
     np.testing.assert_allclose(es2.B @ np.diag(es2.D**2) @ es2.B.T, snapshot, rtol=1e-10, atol=1e-14)
@@ -96,11 +97,11 @@ def test_decomposition_is_adopted_one_interval_after_its_snapshot(background):
 
 
 def test_switch_generation_does_not_depend_on_thread_timing(background, monkeypatch):
-    fast = CMAStrategy(N, 0.5, population_size=LAMBDA, seed=3)
+    fast = CMAStrategy(N, 0.5, population_size=LAMBDA, seed=3, decomposition_executor=THREADS)
     expected, changes = trajectory(fast, 4 * fast.eigen_interval)
     fast.close()
     slow_down(monkeypatch)
-    slow = CMAStrategy(N, 0.5, population_size=LAMBDA, seed=3)
+    slow = CMAStrategy(N, 0.5, population_size=LAMBDA, seed=3, decomposition_executor=THREADS)
     got, slow_changes = trajectory(slow, 4 * slow.eigen_interval)
     assert slow_changes == changes
     for a, b in zip(got, expected, strict=True):
@@ -110,7 +111,7 @@ def test_switch_generation_does_not_depend_on_thread_timing(background, monkeypa
 
 @pytest.mark.parametrize("how", ["state", "pickle"])
 def test_save_load_while_pending_resumes_exactly(background, slow_thread, how):
-    reference = CMAStrategy(N, 0.5, population_size=LAMBDA, seed=7)
+    reference = CMAStrategy(N, 0.5, population_size=LAMBDA, seed=7, decomposition_executor=THREADS)
     interval = reference.eigen_interval
     for _ in range(interval + 2):  # a decomposition started at I is pending (and its thread still running)
         step(reference)
@@ -118,7 +119,7 @@ def test_save_load_while_pending_resumes_exactly(background, slow_thread, how):
     if how == "state":
         state = reference.get_state()
         assert "_pending_eigenvalues" in state and "_pending" not in state
-        resumed = CMAStrategy(N, 1.0, population_size=LAMBDA, seed=99)
+        resumed = CMAStrategy(N, 1.0, population_size=LAMBDA, seed=99, decomposition_executor=THREADS)
         resumed.set_state(state)
     else:
         resumed = pickle.loads(pickle.dumps(reference))
@@ -137,7 +138,7 @@ def test_save_load_while_pending_resumes_exactly(background, slow_thread, how):
 
 def test_no_thread_or_blas_limit_outlives_the_strategy(background, slow_thread):
     before = blas_threads()
-    es = CMAStrategy(N, 0.5, population_size=LAMBDA, seed=0)
+    es = CMAStrategy(N, 0.5, population_size=LAMBDA, seed=0, decomposition_executor=THREADS)
     for _ in range(es.eigen_interval):
         step(es)
     assert eigh_threads() and blas_threads() == [1] * len(before)  # one BLAS thread while pending
@@ -154,7 +155,7 @@ def test_no_thread_or_blas_limit_outlives_the_strategy(background, slow_thread):
 
 def test_degeneracy_reset_drops_the_pending_decomposition(background, slow_thread):
     before = blas_threads()
-    es = CMAStrategy(N, 0.5, population_size=LAMBDA, seed=0)
+    es = CMAStrategy(N, 0.5, population_size=LAMBDA, seed=0, decomposition_executor=THREADS)
     for _ in range(es.eigen_interval):
         step(es)
     assert es.decomposition_pending
@@ -172,7 +173,7 @@ def _continue_in_child(es, generations, conn):
 
 
 def test_fork_while_a_decomposition_runs(background, slow_thread):
-    es = CMAStrategy(N, 0.5, population_size=LAMBDA, seed=5)
+    es = CMAStrategy(N, 0.5, population_size=LAMBDA, seed=5, decomposition_executor=THREADS)
     for _ in range(es.eigen_interval + 1):
         step(es)
     assert eigh_threads()
@@ -194,7 +195,7 @@ def test_fork_while_a_decomposition_runs(background, slow_thread):
 def test_large_n_background_path(monkeypatch, background):
     """LAPACK syevr on the lower triangle in the thread, the old B's buffer reused for the snapshot."""
     monkeypatch.setattr(cma_module, "SMALL_N", 0)
-    es = CMAStrategy(N, 0.5, population_size=LAMBDA, seed=1)
+    es = CMAStrategy(N, 0.5, population_size=LAMBDA, seed=1, decomposition_executor=THREADS)
     interval = es.eigen_interval
     for _ in range(interval):
         step(es)
@@ -237,7 +238,7 @@ def test_cmaes_model_save_load_while_pending_resumes_exactly(background, tmp_pat
 
 def test_caller_keeps_running_python_while_the_decomposition_runs(background):
     """The thread's LAPACK call releases the GIL (scipy's wrappers do not: the evaluation would stop)."""
-    es = CMAStrategy(1500, 0.5, population_size=LAMBDA, seed=0)
+    es = CMAStrategy(1500, 0.5, population_size=LAMBDA, seed=0, decomposition_executor=THREADS)
     es.eigen_interval = 1
     start = time.perf_counter()
     step(es)  # starts the decomposition
@@ -274,7 +275,10 @@ def test_a_restart_joins_the_finished_runs_decomposition_before_building_the_nex
             built.append((kwargs.get("check_memory", True), len(eigh_threads())))
             super().__init__(*args, **kwargs)
 
-    es = RestartStrategy(Recording, N, 0.5, population_size=LAMBDA, seed=0, stagnation_generations=8)
+    es = RestartStrategy(
+        Recording, N, 0.5, population_size=LAMBDA, seed=0, stagnation_generations=8,
+        strategy_options={"decomposition_executor": THREADS},
+    )
     interval = es.inner.eigen_interval
     while es.restarts == 0:
         x = es.ask()
@@ -284,3 +288,42 @@ def test_a_restart_joins_the_finished_runs_decomposition_before_building_the_nex
     assert es.runs[0]["stop"] == "stagnation" and interval < es.runs[0]["generations"] < 2 * interval
     assert built == [(True, 0), (False, 0)]
     es.inner.close()
+
+
+def test_the_executor_changes_where_decompositions_run_not_the_schedule(background):
+    # the default executor decomposes at once in the caller; the thread executor meanwhile: same generations,
+    # same samples (at this n BLAS gives the same bits with one thread and with the default count)
+    synchronous = CMAStrategy(N, 0.5, population_size=LAMBDA, seed=4)
+    assert synchronous.decomposition_executor is cma_module.SYNCHRONOUS
+    asks_s, changes_s = trajectory(synchronous, 4 * synchronous.eigen_interval)
+    assert synchronous.decomposition_pending and not eigh_threads()  # pending (done), no thread started
+    threaded = CMAStrategy(N, 0.5, population_size=LAMBDA, seed=4, decomposition_executor=THREADS)
+    asks_t, changes_t = trajectory(threaded, 4 * threaded.eigen_interval)
+    assert changes_s == changes_t and len(changes_t) >= 2
+    np.testing.assert_array_equal(np.array(asks_s), np.array(asks_t))
+    threaded.close()
+
+
+def test_pickling_keeps_the_executor_and_bad_executors_are_refused(background):
+    es = CMAStrategy(N, 0.5, population_size=LAMBDA, seed=2, decomposition_executor=THREADS)
+    for _ in range(es.eigen_interval + 1):
+        step(es)
+    copy = pickle.loads(pickle.dumps(es))
+    assert copy.decomposition_executor is THREADS and copy.decomposition_pending
+    assert "decomposition_executor" not in es.get_state()  # no part of the saved state
+    assert pickle.loads(pickle.dumps(CMAStrategy(4, 0.5))).decomposition_executor is cma_module.SYNCHRONOUS
+    with pytest.raises(TypeError, match="decomposition_executor must be a DecompositionExecutor"):
+        CMAStrategy(4, 0.5, decomposition_executor="threads")
+    es.close()
+    copy.close()
+
+
+def test_the_numpy_strategies_hold_no_process_concerns():
+    # issue "read like SB3", item 3: threads' BLAS limits and fork hooks live in sb3_es/common
+    from pathlib import Path
+
+    sources = (Path(cma_module.__file__).parent).glob("*.py")
+    for path in sources:
+        text = path.read_text()
+        for concern in ("register_at_fork", "threadpoolctl", "threadpool_limits", "import threading"):
+            assert concern not in text, (path.name, concern)

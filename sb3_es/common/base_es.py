@@ -198,15 +198,20 @@ class BaseES(
             mean0=self.policy.get_flat_parameters(),
             seed=int(strategy_seed.generate_state(1)[0]),
         )
+        options = self._strategy_options()
         if self.restarts is None:
-            self.strategy = self.strategy_class(*strategy_args, **strategy_kwargs)  # type: ignore[arg-type]
+            self.strategy = self.strategy_class(*strategy_args, **strategy_kwargs, **options)  # type: ignore[arg-type]
         else:  # the first run is the strategy above; RestartStrategy replaces it when it stagnates
             self.strategy = RestartStrategy(
                 self.strategy_class, *strategy_args, **strategy_kwargs, regime=self.restarts,
-                **strategy_restart_options(self.restart_kwargs),
+                **strategy_restart_options(self.restart_kwargs), strategy_options=options,
             )
         self._episode_rng = np.random.default_rng(episode_seed)
         warn_population_and_workers(self.strategy.population_size, self.n_workers, self.restarts, self.worker_backend)
+
+    def _strategy_options(self) -> dict[str, Any]:
+        """Keywords for ``strategy_class`` besides the ES parameters (none here; see :class:`~sb3_es.CMAES`)."""
+        return {}
 
     # ------------------------------------------------------------------ training loop
     def learn(

@@ -1,4 +1,4 @@
-"""Candidate evaluation on worker processes or Ray actors: whole chunks of candidates, never single steps.
+"""Candidate evaluation on worker processes (or Ray actors, :mod:`sb3_es.common.ray_pool`): chunks of candidates.
 
 Each worker owns a DummyVecEnv (built from an env factory, with the training env's observation
 wrappers) and the policy; per generation it gets a chunk of candidate weights, their episode seeds
@@ -199,12 +199,21 @@ def _process_main(
 CHUNKS_PER_WORKER = 1
 
 
-def _chunks(n_candidates: int, n_workers: int) -> list[np.ndarray]:
+def split_into_chunks(n_candidates: int, n_workers: int) -> list[np.ndarray]:
+    """Contiguous index ranges of the candidates, ``CHUNKS_PER_WORKER`` per worker (fewer if there are fewer candidates).
+
+    :param n_candidates: candidates in the generation
+    :param n_workers: workers to share them
+    """
     n_chunks = min(n_candidates, n_workers * CHUNKS_PER_WORKER)
     return [c for c in np.array_split(np.arange(n_candidates), n_chunks) if len(c)]
 
 
-def _merge(parts: list[tuple]) -> RolloutResult:
+def merge_results(parts: list[tuple]) -> RolloutResult:
+    """One :class:`RolloutResult` from the chunks' results, in chunk (= task) order.
+
+    :param parts: per chunk, :meth:`WorkerState.evaluate`'s tuple
+    """
     returns = np.concatenate([p[0] for p in parts])
     lengths = np.concatenate([p[1] for p in parts])
     moments = None
@@ -300,7 +309,7 @@ class ProcessWorkerPool:
 
     def evaluate(self, candidates: np.ndarray, task_seeds: np.ndarray, obs_rms: tuple | None) -> RolloutResult:
         """Hand out contiguous chunks of candidates to free workers; merge the results in task order."""
-        chunks = _chunks(len(candidates), len(self._workers))
+        chunks = split_into_chunks(len(candidates), len(self._workers))
         messages = [("evaluate", (candidates[c], task_seeds[c], obs_rms)) for c in chunks]
         queue = list(range(len(chunks)))[::-1]
         results: dict[int, tuple] = {}
@@ -345,7 +354,7 @@ class ProcessWorkerPool:
                 if queue:
                     busy[i] = queue.pop()
                     self._send(i, messages[busy[i]])
-        return _merge([results[k] for k in range(len(chunks))])
+        return merge_results([results[k] for k in range(len(chunks))])
 
     def _send(self, i: int, message: tuple) -> None:
         data = cloudpickle.dumps(message)
@@ -380,118 +389,13 @@ def _close_parent_end(conn: Connection) -> None:
         conn.close()
 
 
-class RayWorkerPool:
-    """Ray actors (one per worker) that keep their environments between generations.
-
-    Uses Ray as it finds it when it is initialized; else connects to the cluster at ``address`` or
-    ``$RAY_ADDRESS`` (failing within ``lifecycle.RAY_CONNECT_TIMEOUT`` s when nothing listens there), else
-    starts a local instance bound to 127.0.0.1 without dashboard. What this pool initialized it shuts
-    down in :meth:`close`. A cluster with fewer CPUs than ``n_workers`` gets one actor per CPU (with a
-    warning); actors that are not running within ``lifecycle.RAY_ACTOR_START_TIMEOUT`` s (CPUs taken
-    by other work) give a :class:`WorkerError`.
-
-    :param n_workers: number of actors
-    :param spec: what each actor builds
-    :param address: Ray cluster address (None: ``$RAY_ADDRESS`` or a new local cluster)
-    :param max_restarts: actor re-creations allowed per ``evaluate`` call
-    """
-
-    def __init__(self, n_workers: int, spec: WorkerSpec, address: str | None = None, max_restarts: int = 3) -> None:
-        try:
-            import ray
-        except ImportError as exc:
-            raise ImportError('worker_backend="ray" needs Ray: pip install "sb3-es[ray]"') from exc
-        self._ray = ray
-        self._actors: list[Any] = []
-        self._owns_ray = lifecycle.init_ray(ray, address or os.environ.get("RAY_ADDRESS"), max(n_workers, 1))
-        try:
-            total = int(ray.cluster_resources().get("CPU", 0))
-            if 1 <= total < n_workers:
-                warnings.warn(
-                    f"The Ray cluster has {total} CPUs, fewer than n_workers={n_workers}: using {total} actors "
-                    "(the result does not depend on the number of workers)",
-                    stacklevel=2,
-                )
-                n_workers = total
-            self._spec_ref = ray.put(cloudpickle.dumps(spec))
-            self._actor_class = ray.remote(num_cpus=1, runtime_env={"env_vars": SINGLE_THREAD_ENV})(WorkerState)
-            self.max_restarts = max_restarts
-            self.bytes_sent = 0
-            self._actors = [self._actor_class.remote(self._spec_ref) for _ in range(n_workers)]
-            self._wait_running(self._actors)
-        except BaseException:
-            self.close()
-            raise
-
-    def _wait_running(self, actors: list[Any]) -> None:
-        """Until each actor runs (bounded): Ray would otherwise queue an unschedulable actor forever."""
-        ray, timeout = self._ray, lifecycle.RAY_ACTOR_START_TIMEOUT
-        refs = [actor.__ray_ready__.remote() for actor in actors]
-        ready, pending = ray.wait(refs, num_returns=len(refs), timeout=timeout)
-        try:
-            ray.get(ready)
-        except ray.exceptions.RayActorError as exc:
-            raise WorkerError(f"a Ray actor failed to start:\n{exc}") from None
-        if pending:
-            total = ray.cluster_resources().get("CPU", 0)
-            free = ray.available_resources().get("CPU", 0)
-            raise WorkerError(
-                f"{len(pending)} of {len(actors)} Ray actors were not running after {timeout:g} s (the cluster has "
-                f"{total:g} CPUs, {free:g} free; each actor needs 1): free CPUs, lower n_workers, or raise "
-                "sb3_es.common.lifecycle.RAY_ACTOR_START_TIMEOUT"
-            )
-
-    def evaluate(self, candidates: np.ndarray, task_seeds: np.ndarray, obs_rms: tuple | None) -> RolloutResult:
-        """Hand out chunks to free actors (``ray.wait``); merge the results in task order."""
-        ray = self._ray
-        chunks = _chunks(len(candidates), len(self._actors))
-        args = [(candidates[c], task_seeds[c], obs_rms) for c in chunks]
-        self.bytes_sent += sum(len(cloudpickle.dumps(a)) for a in args)
-        queue = list(range(len(chunks)))[::-1]
-        results: dict[int, tuple] = {}
-        running: dict[Any, tuple[int, int]] = {}  # future -> (actor, chunk)
-        restarts = 0
-
-        def submit(actor: int, chunk: int) -> None:
-            running[self._actors[actor].evaluate.remote(*args[chunk])] = (actor, chunk)
-
-        for actor in range(len(self._actors)):
-            if queue:
-                submit(actor, queue.pop())
-        while running:
-            (future,), _ = ray.wait(list(running), num_returns=1)
-            actor, chunk = running.pop(future)
-            try:
-                results[chunk] = ray.get(future)
-            except ray.exceptions.RayActorError:
-                restarts += 1
-                if restarts > self.max_restarts:
-                    raise WorkerError(f"Ray actor {actor} died {restarts} times in one generation; giving up") from None
-                self._actors[actor] = self._actor_class.remote(self._spec_ref)
-                self._wait_running([self._actors[actor]])
-                submit(actor, chunk)
-                continue
-            except ray.exceptions.RayTaskError as exc:
-                raise WorkerError(f"exception in Ray actor {actor}:\n{exc}") from None
-            if queue:
-                submit(actor, queue.pop())
-        return _merge([results[k] for k in range(len(chunks))])
-
-    def close(self) -> None:
-        """Kill the actors; shut Ray down if this pool initialized it (its processes and ports are then gone)."""
-        for actor in self._actors:
-            self._ray.kill(actor)
-        self._actors = []
-        if self._owns_ray:
-            self._owns_ray = False
-            lifecycle.release_ray(self._ray)
-
-
 def make_worker_pool(backend: str, n_workers: int, spec: WorkerSpec, address: str | None = None) -> Any:
     """Create the pool for ``worker_backend`` ("process" or "ray")."""
     if backend == "process":
         return ProcessWorkerPool(n_workers, spec)
     if backend == "ray":
+        from sb3_es.common.ray_pool import RayWorkerPool  # Ray is an optional extra
+
         return RayWorkerPool(n_workers, spec, address=address)
     raise ValueError(f"worker_backend must be one of {WORKER_BACKENDS}, got {backend!r}")
 

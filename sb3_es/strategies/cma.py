@@ -11,19 +11,16 @@ triangle only (Fortran order) so that the rank-one + rank-mu update runs in plac
 syrk, and the eigendecomposition (LAPACK syevr, O(n) workspace) works on a copy in the old B's
 buffer: peak memory is three n x n float64 matrices (C, the work copy, the new B).
 
-From ``BACKGROUND_MIN_N`` on, the decomposition of the C of generation g runs in a background
-thread while the next generations are evaluated (numpy's eigh, LAPACK syevd, which releases the
-GIL; scipy's LAPACK wrappers hold it for the whole call), and is adopted at generation g + I,
-waiting for the thread if it is not done: the switch happens at a generation fixed by the
-algorithm, never by thread timing, and the next decomposition starts at the same generation.
-B, D then lag C by I to 2 I - 1 generations instead of 0 to I - 1. ``get_state`` waits for a
-running decomposition and stores its result, so a restored strategy adopts it at the same
-generation; the state is one n x n matrix larger while a decomposition is pending (that is, almost
-always). Peak memory: C, B, the snapshot, and syevd's copy, workspace (2 n^2) and eigenvectors:
-seven n x n. While a decomposition is pending, BLAS is limited to one thread in this process
-(threadpoolctl), so that the eigendecomposition and the caller each have a core and every BLAS
-call runs with a thread count that the strategy state determines (OpenBLAS's products differ in
-the last bits between thread counts). A fork waits for running decompositions.
+From ``BACKGROUND_MIN_N`` on, the decomposition of the C of generation g is started at generation g and
+adopted at generation g + I, when the next one starts: the switch happens at a generation fixed by the
+algorithm, never by the time a decomposition takes. B, D then lag C by I to 2 I - 1 generations instead of
+0 to I - 1. Where the work runs meanwhile is the ``decomposition_executor``'s business: here at once
+(:data:`SYNCHRONOUS`); :class:`sb3_es.common.decomposition_thread.ThreadExecutor` runs it in a thread while
+the next generations are evaluated (numpy's eigh, LAPACK syevd, releases the GIL), and keeps the process
+concerns that come with a thread (BLAS thread counts, forks) out of this module. ``get_state`` waits for a
+pending decomposition and stores its result, so a restored strategy adopts it at the same generation; the
+state is one n x n matrix larger while a decomposition is pending (that is, almost always). Peak memory: C,
+B, the snapshot, and syevd's copy, workspace (2 n^2) and eigenvectors: seven n x n.
 
 ``CMAStrategy.peak_memory_bytes`` counts these matrices (``matrices_at_peak``); the constructor compares
 the estimate with the available memory before C and B exist (:mod:`sb3_es.strategies.memory`).
@@ -32,9 +29,6 @@ the estimate with the available memory before C and B exist (:mod:`sb3_es.strate
 from __future__ import annotations
 
 import math
-import os
-import threading
-import weakref
 from typing import Any
 
 import numpy as np
@@ -49,47 +43,6 @@ SMALL_N = 2048
 #: from this n on, the eigendecomposition runs in a background thread and is adopted I generations later
 BACKGROUND_MIN_N = SMALL_N + 1
 
-#: running decomposition threads, joined before a fork (a forked child must not inherit a half-done
-#: LAPACK call, nor locks held by it)
-_RUNNING: weakref.WeakSet[threading.Thread] = weakref.WeakSet()
-
-
-def _join_running_threads() -> None:
-    for thread in list(_RUNNING):
-        thread.join()
-
-
-if hasattr(os, "register_at_fork"):
-    os.register_at_fork(before=_join_running_threads)
-
-
-class _BlasLimit:
-    """One BLAS thread in the process while at least one decomposition is pending (reference counted)."""
-
-    def __init__(self) -> None:
-        self._lock = threading.Lock()
-        self._users = 0
-        self._limiter: Any = None
-
-    def acquire(self) -> None:
-        with self._lock:
-            if self._users == 0:
-                from threadpoolctl import threadpool_limits
-
-                self._limiter = threadpool_limits(limits=1, user_api="blas")
-            self._users += 1
-
-    def release(self) -> None:
-        with self._lock:
-            self._users -= 1
-            if self._users == 0 and self._limiter is not None:
-                self._limiter.restore_original_limits()
-                self._limiter = None
-
-
-_BLAS_LIMIT = _BlasLimit()
-
-
 def _eigh(work: NDArray[np.float64], large: bool) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
     """Eigenvalues (ascending) and eigenvectors of the symmetric matrix whose lower triangle is ``work``.
 
@@ -100,38 +53,26 @@ def _eigh(work: NDArray[np.float64], large: bool) -> tuple[NDArray[np.float64], 
     return np.linalg.eigh(work, UPLO="L")
 
 
-class _PendingDecomposition:
-    """An eigendecomposition of a snapshot of C, running in a thread or already done (restored state)."""
+class PendingDecomposition:
+    """The eigendecomposition of a snapshot of C, from its start until its adoption I generations later.
 
-    def __init__(self) -> None:
-        self.eigenvalues: NDArray[np.float64] | None = None  # None with no error: the decomposition failed
-        self.vectors: NDArray[np.float64] | None = None
+    This one is computed when it starts (:meth:`compute`); an executor may compute it elsewhere and override
+    :meth:`join` (wait for it) and :meth:`release` (give back what it holds).
+
+    :param eigenvalues: a result known already (a restored state), or None
+    :param vectors: its eigenvectors
+    """
+
+    def __init__(self, eigenvalues: NDArray[np.float64] | None = None, vectors: NDArray[np.float64] | None = None) -> None:
+        self.eigenvalues = eigenvalues  # None with no error: the decomposition failed (C is broken)
+        self.vectors = vectors
         self.error: BaseException | None = None
-        self.thread: threading.Thread | None = None
-        self.limited = False
 
-    @classmethod
-    def start(cls, work: NDArray[np.float64]) -> _PendingDecomposition:
-        pending = cls()
-        _BLAS_LIMIT.acquire()  # before the thread exists: thread counts only change while none runs
-        pending.limited = True
-        pending.thread = threading.Thread(target=pending._run, args=(work,), name="sb3-es-cma-eigh")
-        _RUNNING.add(pending.thread)
-        pending.thread.start()
-        return pending
-
-    @classmethod
-    def done(cls, eigenvalues: NDArray[np.float64] | None, vectors: NDArray[np.float64] | None) -> _PendingDecomposition:
-        pending = cls()
-        _BLAS_LIMIT.acquire()
-        pending.limited = True
-        pending.eigenvalues, pending.vectors = eigenvalues, vectors
-        return pending
-
-    def _run(self, work: NDArray[np.float64]) -> None:
+    def compute(self, work: NDArray[np.float64]) -> None:
+        """Decompose ``work`` (a copy of C's lower triangle, destroyed); errors other than a broken C are kept
+        for :meth:`join` to raise in the caller."""
         try:
-            # numpy's eigh (syevd), not scipy's: scipy's LAPACK wrappers hold the GIL for the whole call,
-            # which would stop the caller's evaluation for as long as the decomposition runs
+            # numpy's eigh (syevd): unlike scipy's LAPACK wrappers it releases the GIL during the call
             eigenvalues, vectors = _eigh(work, large=False)
             del work
             self.eigenvalues, self.vectors = eigenvalues, np.asfortranarray(vectors)
@@ -141,39 +82,90 @@ class _PendingDecomposition:
             self.error = error
 
     def join(self) -> None:
-        """Wait for the thread (no-op once done)."""
-        if self.thread is not None:
-            self.thread.join()
-            self.thread = None
+        """Wait for the result (done already here); raise the error of the decomposition, once."""
         if self.error is not None:
             error, self.error = self.error, None
             raise error
 
     def release(self) -> None:
-        """Wait for the thread and give the BLAS thread limit back (the result is no longer needed)."""
-        try:
-            self.join()
-        finally:
-            if self.limited:
-                self.limited = False
-                _BLAS_LIMIT.release()
+        """The result is no longer needed: wait for it and give back what the executor holds for it."""
+        self.join()
+
+
+class DecompositionExecutor:
+    """Where the decompositions of :class:`CMAStrategy`'s background mode run: here, at once in the caller.
+
+    The schedule (which C is decomposed, at which generation the result is adopted) is the strategy's, so an
+    executor changes only when the work happens, not the results (up to the last bits of BLAS calls whose thread
+    count an executor may change). :class:`sb3_es.common.decomposition_thread.ThreadExecutor` runs them in a
+    thread while the next generations are evaluated; :class:`~sb3_es.CMAES` uses it.
+    """
+
+    def start(self, work: NDArray[np.float64]) -> PendingDecomposition:
+        """Start decomposing ``work`` (a Fortran-ordered copy of C, which the decomposition may destroy).
+
+        :param work: the snapshot of C
+        """
+        pending = PendingDecomposition()
+        pending.compute(work)
+        return pending
+
+    def done(self, eigenvalues: NDArray[np.float64] | None, vectors: NDArray[np.float64] | None) -> PendingDecomposition:
+        """A decomposition whose result is known (restored from a saved state; None: it had failed).
+
+        :param eigenvalues: ascending eigenvalues
+        :param vectors: the eigenvectors, Fortran order
+        """
+        return PendingDecomposition(eigenvalues, vectors)
+
+    def __reduce__(self) -> str | tuple[Any, ...]:
+        return "SYNCHRONOUS" if self is SYNCHRONOUS else super().__reduce__()
+
+
+#: the default executor: every decomposition at once, in the caller's thread
+SYNCHRONOUS = DecompositionExecutor()
 
 
 class CMAStrategy(CovarianceAdaptation):
     """CMA-ES with full covariance matrix adaptation (see :class:`EvolutionStrategy` for arguments).
 
-    From ``n >= BACKGROUND_MIN_N`` the eigendecomposition runs in a background thread (see the module
-    docstring); :meth:`close` waits for it.
+    From ``n >= BACKGROUND_MIN_N`` the eigendecomposition of generation g is adopted at generation g + I (see the
+    module docstring); ``decomposition_executor`` says where it runs meanwhile: at once in the caller by default
+    (:data:`SYNCHRONOUS`), in a thread with :class:`sb3_es.common.decomposition_thread.ThreadExecutor` (as
+    :class:`~sb3_es.CMAES` does). :meth:`close` waits for a running one.
+
+    :param decomposition_executor: where background-mode decompositions run (not part of the saved state;
+        kept by pickling); None: :data:`SYNCHRONOUS`
     """
 
     C: NDArray[np.float64]
     B: NDArray[np.float64]
     D: NDArray[np.float64]
-    _pending: _PendingDecomposition | None = None
+    _pending: PendingDecomposition | None = None
+    decomposition_executor: DecompositionExecutor = SYNCHRONOUS
     memory_advice = (
         "full CMA-ES (CMAES) keeps n x n float64 matrices, up to seven at once; use SepCMAES (sep-CMA-ES, diagonal C) "
         "or CSAES (CSA-ES), whose memory is O(n), for policies with this many weights"
     )
+
+    def __init__(
+        self,
+        n: int,
+        sigma0: float,
+        population_size: int | None = None,
+        mean0: NDArray[np.float64] | None = None,
+        seed: int | None = None,
+        check_memory: bool = True,
+        decomposition_executor: DecompositionExecutor | None = None,
+    ) -> None:
+        if decomposition_executor is not None:
+            if not isinstance(decomposition_executor, DecompositionExecutor):
+                raise TypeError(
+                    f"decomposition_executor must be a DecompositionExecutor (e.g. sb3_es.strategies.cma.SYNCHRONOUS), "
+                    f"got {decomposition_executor!r}"
+                )
+            self.decomposition_executor = decomposition_executor
+        super().__init__(n, sigma0, population_size=population_size, mean0=mean0, seed=seed, check_memory=check_memory)
 
     @classmethod
     def matrices_at_peak(cls, n: int) -> int:
@@ -250,12 +242,13 @@ class CMAStrategy(CovarianceAdaptation):
         pending = self._pending
         if pending is not None:
             pending.join()
-        self.__dict__.pop("_pending", None)  # a thread handle is no state
+        # a thread handle and the executor are no state
+        keys = ("_pending", "decomposition_executor")
+        transient: dict[str, Any] = {k: self.__dict__.pop(k) for k in keys if k in self.__dict__}
         try:
             state = super().get_state()
         finally:
-            if pending is not None:
-                self._pending = pending
+            self.__dict__.update(transient)
         if pending is not None:
             eigenvalues, vectors = pending.eigenvalues, pending.vectors
             failed = eigenvalues is None or vectors is None
@@ -273,7 +266,20 @@ class CMAStrategy(CovarianceAdaptation):
         if eigenvalues is not None and vectors is not None:
             eigenvalues, vectors = np.array(eigenvalues, dtype=np.float64), np.array(vectors, dtype=np.float64, order="F")
             failed = vectors.size == 0 or not np.all(np.isfinite(eigenvalues))
-            self._pending = _PendingDecomposition.done(None if failed else eigenvalues, None if failed else vectors)
+            self._pending = self.decomposition_executor.done(None if failed else eigenvalues, None if failed else vectors)
+
+    def __getstate__(self) -> dict[str, Any]:
+        state = self.get_state()
+        if "decomposition_executor" in self.__dict__:  # a pickled strategy keeps its executor (pickled by name)
+            state["decomposition_executor"] = self.decomposition_executor
+        return state
+
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        state = dict(state)
+        executor = state.pop("decomposition_executor", None)
+        if executor is not None:
+            self.decomposition_executor = executor
+        self.set_state(state)
 
     def _discard_pending(self) -> None:
         pending, self._pending = self.__dict__.get("_pending"), None
@@ -346,7 +352,7 @@ class CMAStrategy(CovarianceAdaptation):
             work[...] = self.C
         else:
             work = np.array(self.C, order="F")
-        self._pending = _PendingDecomposition.start(work)
+        self._pending = self.decomposition_executor.start(work)
 
     def _set_decomposition(self, eigenvalues: NDArray[np.float64], vectors: NDArray[np.float64]) -> None:
         self._broken = not (np.all(np.isfinite(eigenvalues)) and eigenvalues[0] > 0)

@@ -23,13 +23,8 @@ A run ends (and the next starts) on the first of these criteria, all checked aft
   criterion of Hansen (2009), on sigma alone;
 * ``"step_size_collapse"``: the step size sigma * sqrt(max_i C_ii) < ``min_step_size_ratio`` (1e-12) times the
   run's initial sigma (C0 = I): Hansen (2009)'s TolX on the standard deviations of all coordinates (without its
-  sigma p_c part). Under noisy fitness C can shrink while sigma does not: sep-CMA-ES (n = 3, lambda = 6) on pure
-  noise reached max C = 1e-27 with sigma still 1e-3 sigma0, where its steps vanish in float64 (x_k == m); the
-  test on sigma alone fired 50-100 frozen generations later (4 of 10 seeds; the guard ended the other 6 runs, and
-  the step-size test ends 9 of the 10 before any step vanishes). The inner strategy warns before, at
-  ``STEP_SIZE_COLLAPSE_RATIO`` (1e-8); ``min_step_size_ratio=1e-8`` restarts there, but on smooth functions that
-  pre-empts the flat-fitness criterion (IPOP and BIPOP on Rastrigin n = 10, 3 seeds, the three strategies: 75 of
-  210 runs ended earlier; with 1e-12 none, so no measured restart result changes);
+  sigma p_c part): under noisy fitness C can shrink while sigma does not. The inner strategy warns before, at
+  ``STEP_SIZE_COLLAPSE_RATIO`` (1e-8);
 * ``"flat_fitness"``: the current population's fitness values, and the best fitness values of the
   last ``flat_fitness_generations`` generations, each lie within ``flat_fitness_tolerance`` (1e-11):
   pycma's ``tolfun``, Hansen (2009)'s TolHistFun with EqualFunValues;
@@ -37,22 +32,16 @@ A run ends (and the next starts) on the first of these criteria, all checked aft
   improved for ``stagnation_generations``; with ``stagnation_test="median"``: over the last
   ``stagnation_generations`` generations, the median of the newest 30% of the per-generation best
   fitness values is not better than the median of the oldest 30%, and the same holds for the
-  per-generation median fitness (the Stagnation criterion of Hansen (2009), on a fixed window). On
-  noisy fitness the best-so-far is one lucky evaluation that a run still improving in its median
-  need not beat for many generations; the median test is meant to end only runs whose population stopped
-  improving (on HalfCheetah-v4 it fired earlier than the best-so-far test: a slow run's median gains less
-  than the noise within a short window);
+  per-generation median fitness (the Stagnation criterion of Hansen (2009), on a fixed window), meant to end
+  only runs whose population stopped improving, not runs that have not beaten one lucky noisy evaluation;
 * ``"budget"``: a BIPOP small run used its evaluations.
 
 The flat-fitness window defaults to 10 + ceil(30 n / lambda) generations for the run's lambda: the
 history length of the TolHistFun and EqualFunValues criteria of Hansen (2009) and of pycma's
 ``tolfun``. The stagnation window defaults to 120 + ceil(30 n / lambda), the shortest window of
 Hansen (2009)'s Stagnation criterion (which compares medians over 20% of the run, at least that
-long). A shorter one ends runs that are still converging: a lucky early candidate, sampled while
-sigma is large, is not beaten for many generations (IPOP on Rastrigin n = 10, 20 seeds: with the
-short window CMA-ES solves 18/20 instead of 20/20, CSA-ES 0/20 instead of 6/20, and sep-CMA-ES needs
-39% more evaluations). On noisy RL
-fitness the best-so-far is a maximum over noisy evaluations, which makes that effect stronger.
+long): a shorter one ends runs that are still converging, whose lucky early candidate, sampled while sigma
+was large, stays unbeaten for many generations. docs/restarts.md has the measurements behind these defaults.
 
 With ``target_fitness`` set, no run is started once a fitness <= ``target_fitness`` has been told: the
 current run goes on (pycma's ``ftarget`` and Hansen (2009) end the restarts at the target; on RL tasks
@@ -66,120 +55,54 @@ from __future__ import annotations
 
 import copy
 import math
-import numbers
 import warnings
-from collections.abc import Mapping
 from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from sb3_es.strategies.base import LARGE_POPULATION_SIZE, EvolutionStrategy, pop_strategy_name, resolve_population_size
+from sb3_es.strategies.restart_options import (
+    DEFAULT_FLAT_FITNESS_TOLERANCE,
+    DEFAULT_MAX_RESTARTS,
+    DEFAULT_MIN_SIGMA_RATIO,
+    DEFAULT_MIN_STEP_SIZE_RATIO,
+    DEFAULT_POPULATION_FACTOR,
+    MAX_POPULATION_FACTOR,
+    RESTART_FROM,
+    RESTART_OPTIONS,
+    RESTART_REGIMES,
+    STAGNATION_FRACTION,
+    STAGNATION_TESTS,
+    STOP_REASONS,
+    check_restart_options,
+    default_history_length,
+    default_stagnation_generations,
+)
 
-RESTART_REGIMES = ("ipop", "bipop")
-RESTART_FROM = ("mean0", "best")
-#: Auger & Hansen (2005): the population size doubles at each restart
-DEFAULT_POPULATION_FACTOR = 2.0
-#: the largest growth per restart accepted (Auger & Hansen (2005) found factors of 1.5 to 3 work; 9 restarts at 10
-#: already multiply lambda by 10^9)
-MAX_POPULATION_FACTOR = 10.0
-#: Hansen (2009) and pycma's recommended ``restarts=9``: at most 9 large-population restarts
-DEFAULT_MAX_RESTARTS = 9
-#: pycma's ``tolfun``: fitness values closer than this count as equal
-DEFAULT_FLAT_FITNESS_TOLERANCE = 1e-11
-#: Hansen (2009), TolX: a run has converged when sigma < 1e-12 sigma0
-DEFAULT_MIN_SIGMA_RATIO = 1e-12
-#: Hansen (2009), TolX on the standard deviations sigma * sqrt(C_ii) of all coordinates: the same 1e-12 sigma0
-DEFAULT_MIN_STEP_SIZE_RATIO = 1e-12
-#: reasons a run ends (``runs[i]["stop"]``)
-STOP_REASONS = ("degeneracy", "sigma_collapse", "step_size_collapse", "flat_fitness", "stagnation", "budget")
-
-#: the options of :class:`RestartStrategy` (besides the regime) and their defaults
-RESTART_OPTIONS: dict[str, Any] = {
-    "restart_from": "mean0",
-    "max_restarts": DEFAULT_MAX_RESTARTS,
-    "population_factor": DEFAULT_POPULATION_FACTOR,
-    "stagnation_generations": None,
-    "flat_fitness_generations": None,
-    "flat_fitness_tolerance": DEFAULT_FLAT_FITNESS_TOLERANCE,
-    "min_sigma_ratio": DEFAULT_MIN_SIGMA_RATIO,
-    "min_step_size_ratio": DEFAULT_MIN_STEP_SIZE_RATIO,
-    "restart_on_degeneracy": True,
-    "target_fitness": None,
-    "stagnation_test": "best",
-}
-#: values of the ``stagnation_test`` option
-STAGNATION_TESTS = ("best", "median")
-#: Hansen (2009), Stagnation: the medians of the newest and of the oldest 30% of the window are compared
-STAGNATION_FRACTION = 0.3
+__all__ = [  # the options' names, importable from here as before the split
+    "DEFAULT_FLAT_FITNESS_TOLERANCE",
+    "DEFAULT_MAX_RESTARTS",
+    "DEFAULT_MIN_SIGMA_RATIO",
+    "DEFAULT_MIN_STEP_SIZE_RATIO",
+    "DEFAULT_POPULATION_FACTOR",
+    "MAX_POPULATION_FACTOR",
+    "RESTART_FROM",
+    "RESTART_OPTIONS",
+    "RESTART_REGIMES",
+    "STAGNATION_FRACTION",
+    "STAGNATION_TESTS",
+    "STOP_REASONS",
+    "RestartStrategy",
+    "check_restart_options",
+    "default_history_length",
+    "default_stagnation_generations",
+]
 
 _INNER = "inner."
-
-
-def default_history_length(n: int, population_size: int) -> int:
-    """10 + ceil(30 n / lambda) generations: Hansen (2009)'s TolHistFun/EqualFunValues window (pycma's tolfun)."""
-    return 10 + math.ceil(30 * n / population_size)
-
-
-def default_stagnation_generations(n: int, population_size: int) -> int:
-    """120 + ceil(30 n / lambda) generations: the shortest window of Hansen (2009)'s Stagnation criterion."""
-    return 120 + math.ceil(30 * n / population_size)
-
-
-def _is_int(value: Any) -> bool:
-    return isinstance(value, numbers.Integral) and not isinstance(value, bool)
-
-
-def _is_real(value: Any) -> bool:
-    return isinstance(value, numbers.Real) and not isinstance(value, bool)
-
-
-def check_restart_options(regime: str, options: Mapping[str, Any] | None = None) -> dict[str, Any]:
-    """Validate a regime and its options; return all options with defaults filled in.
-
-    :param regime: ``"ipop"`` or ``"bipop"``
-    :param options: any of the keys of :data:`RESTART_OPTIONS`
-    :return: a new dict with every key of :data:`RESTART_OPTIONS`
-    """
-    if not isinstance(regime, str) or regime not in RESTART_REGIMES:
-        raise ValueError(f"restarts must be None or one of {RESTART_REGIMES}, got {regime!r}")
-    options = dict(options or {})
-    unknown = sorted(set(options) - set(RESTART_OPTIONS))
-    if unknown:
-        raise TypeError(f"unknown restart option(s) {unknown}; allowed: {sorted(RESTART_OPTIONS)}")
-    merged = {**RESTART_OPTIONS, **options}
-    if merged["restart_from"] not in RESTART_FROM:
-        raise ValueError(f"restart_from must be one of {RESTART_FROM}, got {merged['restart_from']!r}")
-    max_restarts = merged["max_restarts"]
-    if not _is_int(max_restarts) or max_restarts < 0:
-        raise ValueError(f"max_restarts must be an int >= 0, got {max_restarts!r}")
-    factor = merged["population_factor"]
-    if not _is_real(factor) or not (math.isfinite(factor) and 1 <= factor <= MAX_POPULATION_FACTOR):
-        raise ValueError(
-            f"population_factor must be a float in [1, {MAX_POPULATION_FACTOR:g}] (IPOP: {DEFAULT_POPULATION_FACTOR:g}), "
-            f"got {factor!r}"
-        )
-    for key in ("stagnation_generations", "flat_fitness_generations"):
-        value = merged[key]
-        if value is not None and (not _is_int(value) or value < 1):
-            raise ValueError(f"{key} must be None (its default window) or an int >= 1, got {value!r}")
-    for key in ("flat_fitness_tolerance", "min_sigma_ratio", "min_step_size_ratio"):
-        value = merged[key]
-        if not _is_real(value) or not (math.isfinite(value) and value >= 0):
-            raise ValueError(f"{key} must be a finite float >= 0, got {value!r}")
-    target = merged["target_fitness"]
-    if target is not None and not (_is_real(target) and math.isfinite(target)):
-        raise ValueError(f"target_fitness must be None (no target) or a finite float, got {target!r}")
-    if merged["stagnation_test"] not in STAGNATION_TESTS:
-        raise ValueError(f"stagnation_test must be one of {STAGNATION_TESTS}, got {merged['stagnation_test']!r}")
-    if not isinstance(merged["restart_on_degeneracy"], bool):
-        raise TypeError(f"restart_on_degeneracy must be a bool, got {merged['restart_on_degeneracy']!r}")
-    merged["max_restarts"] = int(max_restarts)
-    merged["population_factor"] = float(factor)
-    merged["flat_fitness_tolerance"] = float(merged["flat_fitness_tolerance"])
-    merged["min_sigma_ratio"] = float(merged["min_sigma_ratio"])
-    merged["min_step_size_ratio"] = float(merged["min_step_size_ratio"])
-    return merged
+#: attributes that are no state: the inner run (saved under _INNER keys), the RNG (saved as its state) and the
+#: constructor's class and options (the caller's, given again when the state is restored)
+_NOT_STATE = ("_inner", "_rng", "strategy_class", "strategy_options")
 
 
 class RestartStrategy:
@@ -211,6 +134,8 @@ class RestartStrategy:
     :param target_fitness: no restart once a fitness <= this has been told (None: no target)
     :param stagnation_test: ``"best"`` (no improvement of the run's best fitness) or ``"median"`` (Hansen
         (2009)'s medians of the per-generation best and median fitness), over ``stagnation_generations``
+    :param strategy_options: further keywords for every run's ``strategy_class`` (not part of the saved state,
+        kept by pickling), e.g. ``{"decomposition_executor": THREADS}`` for :class:`~sb3_es.strategies.CMAStrategy`
     """
 
     strategy_class: type[EvolutionStrategy]
@@ -248,6 +173,7 @@ class RestartStrategy:
         restart_on_degeneracy: bool = True,
         target_fitness: float | None = None,
         stagnation_test: str = "best",
+        strategy_options: dict[str, Any] | None = None,
     ) -> None:
         if not (isinstance(strategy_class, type) and issubclass(strategy_class, EvolutionStrategy)):
             raise TypeError(f"strategy_class must be an EvolutionStrategy subclass, got {strategy_class!r}")
@@ -268,7 +194,9 @@ class RestartStrategy:
             },
         )
         self.strategy_class = strategy_class
-        self._inner = strategy_class(n, sigma0, population_size=population_size, mean0=mean0, seed=seed)
+        self.strategy_options = dict(strategy_options or {})
+        extra = self.strategy_options
+        self._inner = strategy_class(n, sigma0, population_size=population_size, mean0=mean0, seed=seed, **extra)
         self.n = self._inner.n
         self.sigma0 = self._inner.sigma0
         self.regime = regime
@@ -407,7 +335,7 @@ class RestartStrategy:
 
     def get_state(self) -> dict[str, Any]:
         """Flat state dict: the wrapper's values, its RNG and the current run's state under ``"inner."`` keys."""
-        state = {k: copy.deepcopy(v) for k, v in self.__dict__.items() if k not in ("_inner", "_rng", "strategy_class")}
+        state = {k: copy.deepcopy(v) for k, v in self.__dict__.items() if k not in _NOT_STATE}
         state["rng_state"] = copy.deepcopy(self._rng.bit_generator.state)
         state["strategy"] = type(self).__name__
         state["inner_strategy"] = self.strategy_class.__name__
@@ -430,8 +358,9 @@ class RestartStrategy:
         rng_state = state.pop("rng_state")
         state.setdefault("_finished_collapsed", 0)  # a state saved before the counter existed
         inner = self.strategy_class(  # n was checked when this wrapper was built
-            self.n, float(inner_state["sigma0"]), population_size=int(inner_state["population_size"]), check_memory=False
-        )
+            self.n, float(inner_state["sigma0"]), population_size=int(inner_state["population_size"]), check_memory=False,
+            **self.strategy_options,
+        )  # fmt: skip
         inner.set_state(inner_state)
         bit_generator = getattr(np.random, rng_state["bit_generator"])()
         bit_generator.state = rng_state
@@ -443,11 +372,13 @@ class RestartStrategy:
     def __getstate__(self) -> dict[str, Any]:
         state = self.get_state()
         state["strategy_class"] = self.strategy_class
+        state["strategy_options"] = self.strategy_options
         return state
 
     def __setstate__(self, state: dict[str, Any]) -> None:
         state = dict(state)
         self.strategy_class = state.pop("strategy_class")
+        self.strategy_options = state.pop("strategy_options", {})
         self.n = state["n"]
         self.set_state(state)
 
@@ -546,7 +477,9 @@ class RestartStrategy:
         self._finish_inner()
         # n, and with it the memory of the matrices, is that of the first run, checked at construction; the
         # population's share grows by population_factor <= 10 per restart and warns past LARGE_POPULATION_SIZE
-        inner = self.strategy_class(self.n, sigma, population_size=lam, mean0=start, seed=seed, check_memory=False)
+        inner = self.strategy_class(
+            self.n, sigma, population_size=lam, mean0=start, seed=seed, check_memory=False, **self.strategy_options
+        )
         self._start_run(kind, inner, budget)
 
     def _finish_inner(self) -> None:
