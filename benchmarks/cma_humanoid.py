@@ -35,6 +35,7 @@ from stable_baselines3.common.save_util import load_from_zip_file
 from stable_baselines3.common.vec_env import VecNormalize
 
 import sb3_es.strategies.cma as cma_module
+from sb3_es.common import decomposition_thread
 from sb3_es import CMAES, SepCMAES
 
 warnings.filterwarnings("ignore")
@@ -49,8 +50,8 @@ TIMES: dict[str, list[float]] = {"decomposition": [], "wait": []}
 
 def instrument_background_decomposition() -> None:
     """Record how long every background eigendecomposition takes and how long the caller waits for one."""
-    pending_class = cma_module._PendingDecomposition
-    run, join = pending_class._run, pending_class.join
+    pending_class = decomposition_thread.ThreadedDecomposition
+    run, join = pending_class.compute, pending_class.join
 
     def timed_run(self, *args):
         start = time.perf_counter()
@@ -66,7 +67,7 @@ def instrument_background_decomposition() -> None:
         finally:
             TIMES["wait"].append(time.perf_counter() - start)
 
-    pending_class._run, pending_class.join = timed_run, timed_join
+    pending_class.compute, pending_class.join = timed_run, timed_join
 
 
 def settings() -> dict:
