@@ -81,7 +81,8 @@ class LinearPolicy(BasePolicy):
     :param normalize_images: divide image observations by 255
     :param squash_output: ``Box`` actions: ``True`` (default, the paper's networks) squashes the output into the
         bounds with tanh; ``False`` clips the (scaled) output to the bounds instead, as the paper's code does on
-        BipedalWalker-v3. No effect on ``Discrete`` actions.
+        BipedalWalker-v3 and as sb3-contrib's ARS ``LinearPolicy`` (same name, no squashing) does. No effect on
+        ``Discrete`` actions.
     """
 
     def __init__(

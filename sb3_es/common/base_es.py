@@ -47,7 +47,7 @@ from sb3_es.common.serialization import STRATEGY_STATE_FILE, ESFileMixin
 from sb3_es.common.training_logs import GenerationEpisodes, TrainingLogsMixin
 from sb3_es.common.vec_slots import ObsChain
 from sb3_es.common.workers import WorkerPoolMixin
-from sb3_es.policies import LinearPolicy, MlpPolicy, check_spaces
+from sb3_es.policies import LinearPolicy, MlpPolicy
 from sb3_es.strategies import EvolutionStrategy, RestartStrategy
 
 SelfBaseES = TypeVar("SelfBaseES", bound="BaseES")
@@ -78,7 +78,8 @@ class BaseES(
     :param tensorboard_log: the log location for tensorboard (if None, no logging)
     :param seed: seed for the strategy, the episodes and the environment
     :param verbose: 0 no output, 1 info messages (training logs), 2 debug
-    :param device: device of the torch policy (the ES itself runs in numpy on the CPU)
+    :param device: device of the torch policy (default ``"cpu"``, as sb3-contrib's ARS: the rollouts run the policy in
+        numpy on the CPU, so a GPU would only add transfers to ``predict``)
     :param n_workers: evaluate the candidates of a generation on this many workers (1: in this process)
     :param worker_backend: ``"process"`` (worker processes on this machine) or ``"ray"`` (Ray actors, on the
         cluster at ``ray_address`` or ``$RAY_ADDRESS``, else a local one)
@@ -120,7 +121,7 @@ class BaseES(
         tensorboard_log: str | None = None,
         seed: int | None = None,
         verbose: int = 0,
-        device: th.device | str = "auto",
+        device: th.device | str = "cpu",
         n_workers: int = 1,
         worker_backend: str = "process",
         env_factory: Callable[[], gym.Env] | None = None,
@@ -185,7 +186,6 @@ class BaseES(
 
     # ------------------------------------------------------------------ setup
     def _setup_model(self) -> None:
-        check_spaces(self.observation_space, self.action_space)
         if self.env is not None:
             check_vec_env(self.env)
         self.set_random_seed(self.seed)
@@ -218,7 +218,7 @@ class BaseES(
         self: SelfBaseES,
         total_timesteps: int,
         callback: MaybeCallback = None,
-        log_interval: int = 10,
+        log_interval: int = 1,
         tb_log_name: str | None = None,
         reset_num_timesteps: bool = True,
         progress_bar: bool = False,
@@ -232,7 +232,7 @@ class BaseES(
 
         :param total_timesteps: environment steps to train for (the last generation is completed)
         :param callback: callback(s) called at every VecEnv step
-        :param log_interval: dump the logs every ``log_interval`` generations
+        :param log_interval: dump the logs every ``log_interval`` generations (1, as sb3-contrib's ARS per iteration)
         :param tb_log_name: name of the run for TensorBoard logging (default: the class name, e.g. ``CSAES``)
         :param reset_num_timesteps: whether to reset the current timestep count
         :param progress_bar: display a progress bar using tqdm and rich

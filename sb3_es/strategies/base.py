@@ -17,7 +17,9 @@ from __future__ import annotations
 import copy
 import math
 import numbers
+import sys
 import warnings
+from types import FrameType
 from typing import Any
 
 import numpy as np
@@ -77,6 +79,16 @@ def pop_strategy_name(state: dict[str, Any], expected: str) -> dict[str, Any]:
     if name != expected:
         raise ValueError(f"state is of strategy {name!r}, cannot load it into {expected}")
     return state
+
+
+def _constructor_stacklevel(obj: object) -> int:
+    """``warnings.warn``'s stacklevel, seen from ``EvolutionStrategy.__init__``, of the line that constructed ``obj``
+    (past the ``__init__`` frames of its subclasses)."""
+    frame: FrameType | None = sys._getframe(2)  # the caller of EvolutionStrategy.__init__
+    level = 2
+    while frame is not None and frame.f_code.co_name == "__init__" and frame.f_locals.get("self") is obj:
+        frame, level = frame.f_back, level + 1
+    return level
 
 
 class EvolutionStrategy:
@@ -141,7 +153,7 @@ class EvolutionStrategy:
                 f"{type(self).__name__} with n={self.n} weights and population_size={self.population_size}",
                 self.peak_memory_bytes(self.n, self.population_size),
                 self.memory_advice,
-                stacklevel=2,
+                stacklevel=_constructor_stacklevel(self),
             )
         if mean0 is None:
             mean = np.zeros(self.n)
