@@ -6,6 +6,7 @@ BLAS thread limit outlives the strategy.
 """
 
 import gc
+import math
 import multiprocessing as mp
 import pickle
 import threading
@@ -20,7 +21,7 @@ import sb3_es.strategies.cma as cma_module
 from sb3_es.common.decomposition_thread import THREADS
 from sb3_es.strategies import CMAStrategy, RestartStrategy
 
-N, LAMBDA = 200, 8  # eigen_interval 5
+N, LAMBDA = 200, 8  # lazy interval 5; 10 in background mode (BACKGROUND_INTERVAL_FACTOR 2)
 
 
 def sphere(x):
@@ -79,7 +80,8 @@ def trajectory(es, generations):
 def test_decomposition_is_adopted_one_interval_after_its_snapshot(background):
     es = CMAStrategy(N, 0.5, population_size=LAMBDA, seed=0, decomposition_executor=THREADS)
     interval = es.eigen_interval
-    assert es._background and interval == 5
+    lazy = max(1, math.ceil(1 / (10 * N * (es.c_1 + es.c_mu))))  # the tutorial's interval, used below BACKGROUND_MIN_N
+    assert es._background and lazy == 5 and interval == cma_module.BACKGROUND_INTERVAL_FACTOR * lazy == 10
     for _ in range(interval):
         step(es)
     snapshot = es.covariance  # C after generation I: the first decomposition is of this matrix
@@ -276,14 +278,14 @@ def test_a_restart_joins_the_finished_runs_decomposition_before_building_the_nex
             super().__init__(*args, **kwargs)
 
     es = RestartStrategy(
-        Recording, N, 0.5, population_size=LAMBDA, seed=0, stagnation_generations=8,
+        Recording, N, 0.5, population_size=LAMBDA, seed=0, stagnation_generations=13,
         strategy_options={"decomposition_executor": THREADS},
     )
     interval = es.inner.eigen_interval
     while es.restarts == 0:
         x = es.ask()
         es.tell(x, np.full(len(x), float(es.generation)) + np.arange(len(x)))  # never improves: stagnation
-        if es.restarts == 0 and es.generation > 5:
+        if es.restarts == 0 and es.generation > interval:
             assert eigh_threads()  # the finished run's decomposition runs until the restart (slowed down)
     assert es.runs[0]["stop"] == "stagnation" and interval < es.runs[0]["generations"] < 2 * interval
     assert built == [(True, 0), (False, 0)]

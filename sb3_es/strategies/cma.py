@@ -11,10 +11,10 @@ triangle only (Fortran order) so that the rank-one + rank-mu update runs in plac
 syrk, and the eigendecomposition (LAPACK syevr, O(n) workspace) works on a copy in the old B's
 buffer: peak memory is three n x n float64 matrices (C, the work copy, the new B).
 
-From ``BACKGROUND_MIN_N`` on, the decomposition of the C of generation g is started at generation g and
-adopted at generation g + I, when the next one starts: the switch happens at a generation fixed by the
-algorithm, never by the time a decomposition takes. B, D then lag C by I to 2 I - 1 generations instead of
-0 to I - 1. Where the work runs meanwhile is the ``decomposition_executor``'s business: here at once
+From ``BACKGROUND_MIN_N`` on, the interval is ``BACKGROUND_INTERVAL_FACTOR`` (2) times I, and the
+decomposition of the C of generation g is started at generation g and adopted at generation g + 2 I, when the
+next one starts: the switch happens at a generation fixed in advance from n and lambda, never by the time a
+decomposition takes. B, D then lag C by 2 I to 4 I - 1 generations instead of 0 to I - 1. Where the work runs meanwhile is the ``decomposition_executor``'s business: here at once
 (:data:`SYNCHRONOUS`); :class:`sb3_es.common.decomposition_thread.ThreadExecutor` runs it in a thread while
 the next generations are evaluated (numpy's eigh, LAPACK syevd, releases the GIL), and keeps the process
 concerns that come with a thread (BLAS thread counts, forks) out of this module. ``get_state`` waits for a
@@ -42,6 +42,12 @@ from sb3_es.strategies.base import CovarianceAdaptation
 SMALL_N = 2048
 #: from this n on, the eigendecomposition runs in a background thread and is adopted I generations later
 BACKGROUND_MIN_N = SMALL_N + 1
+#: from BACKGROUND_MIN_N on, a decomposition is adopted (and the next started) this many lazy intervals after its
+#: snapshot: the work then has 2 I generations to run beside the evaluation instead of I. At Humanoid-v4's n = 6392
+#: and lambda 128 (I = 10) one decomposition takes about 40 s on a core and the first generations (falls after ~45
+#: steps) 3.3 s each, so with I the caller waited at every adoption; 2 I generations are 66 s. Measured on
+#: benchmark functions (docs/cma_es.md), the staler factor costs no evaluations.
+BACKGROUND_INTERVAL_FACTOR = 2
 
 def _eigh(work: NDArray[np.float64], large: bool) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
     """Eigenvalues (ascending) and eigenvectors of the symmetric matrix whose lower triangle is ``work``.
@@ -200,8 +206,9 @@ class CMAStrategy(CovarianceAdaptation):
         super()._init_shape()
         # tutorial Appendix B.2: lazy update of B and D (rounded up: pycma also updates once more
         # than 1 / (10 n (c_1 + c_mu)) generations have passed)
-        self.eigen_interval = max(1, math.ceil(1 / (10 * self.n * (self.c_1 + self.c_mu))))
+        lazy_interval = max(1, math.ceil(1 / (10 * self.n * (self.c_1 + self.c_mu))))
         self._background = self.n >= BACKGROUND_MIN_N
+        self.eigen_interval = lazy_interval * BACKGROUND_INTERVAL_FACTOR if self._background else lazy_interval
 
     def _reset_covariance(self) -> None:
         self._discard_pending()
