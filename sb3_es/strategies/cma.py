@@ -14,13 +14,14 @@ buffer: peak memory is three n x n float64 matrices (C, the work copy, the new B
 From ``BACKGROUND_MIN_N`` on, the interval is ``BACKGROUND_INTERVAL_FACTOR`` (2) times I, and the
 decomposition of the C of generation g is started at generation g and adopted at generation g + 2 I, when the
 next one starts: the switch happens at a generation fixed in advance from n and lambda, never by the time a
-decomposition takes. B, D then lag C by 2 I to 4 I - 1 generations instead of 0 to I - 1. Where the work
-runs meanwhile is the ``decomposition_executor``'s business: here at once (:data:`SYNCHRONOUS`); :class:`sb3_es.common.decomposition_thread.ThreadExecutor` runs it in a thread while
-the next generations are evaluated (numpy's eigh, LAPACK syevd, releases the GIL), and keeps the process
-concerns that come with a thread (BLAS thread counts, forks) out of this module. ``get_state`` waits for a
-pending decomposition and stores its result, so a restored strategy adopts it at the same generation; the
-state is one n x n matrix larger while a decomposition is pending (that is, almost always). Peak memory: C,
-B, the snapshot, and syevd's copy, workspace (2 n^2) and eigenvectors: seven n x n.
+decomposition takes. B, D then lag C by 2 I to 4 I - 1 generations instead of 0 to I - 1. Where the work runs
+meanwhile is the ``decomposition_executor``'s business: here at once (:data:`SYNCHRONOUS`);
+:class:`sb3_es.common.decomposition_thread.ThreadExecutor` runs it in a thread while the next generations are
+evaluated (numpy's eigh, LAPACK syevd, releases the GIL), and keeps the process concerns that come with a
+thread (BLAS thread counts, forks) out of this module. ``get_state`` waits for a pending decomposition and
+stores its result, so a restored strategy adopts it at the same generation; the state is one n x n matrix
+larger while a decomposition is pending (that is, almost always). Peak memory: C, B, the snapshot, and syevd's
+copy, workspace (2 n^2) and eigenvectors: seven n x n.
 
 ``CMAStrategy.peak_memory_bytes`` counts these matrices (``matrices_at_peak``); the constructor compares
 the estimate with the available memory before C and B exist (:mod:`sb3_es.strategies.memory`).
