@@ -41,6 +41,9 @@ def check_spaces(observation_space: spaces.Space, action_space: spaces.Space) ->
 
     Refused: non-Box observations, scalar (shape ``()``) or empty observation spaces, empty or
     unbounded Box actions, Box actions of a non-numeric dtype, action spaces other than Box/Discrete.
+
+    :param observation_space: the env's observation space
+    :param action_space: the env's action space
     """
     if not isinstance(observation_space, spaces.Box):
         raise ValueError(f"Unsupported observation space {observation_space!r}; supported: {SUPPORTED_SPACES}")
@@ -170,6 +173,12 @@ class LinearPolicy(BasePolicy):
 
     # ------------------------------------------------------------------ torch path (predict, SB3 utilities)
     def forward(self, obs: th.Tensor, deterministic: bool = True) -> th.Tensor:
+        """Actions for a batch of observations (torch path, as ``predict`` computes them).
+
+        :param obs: batch of observations (a tensor, as from ``obs_to_tensor``)
+        :param deterministic: ignored: the policy is deterministic
+        :return: the actions, of shape ``(batch,)`` for Discrete, ``(batch, *action_shape)`` for Box
+        """
         return self._predict(obs, deterministic)
 
     def _predict(self, observation: PyTorchObs, deterministic: bool = True) -> th.Tensor:
@@ -194,7 +203,10 @@ class LinearPolicy(BasePolicy):
         return th.nn.utils.parameters_to_vector(self.action_net.parameters()).detach().cpu().double().numpy()
 
     def set_flat_parameters(self, vector: np.ndarray) -> None:
-        """Load a flat parameter vector of length ``n_params`` into the torch network."""
+        """Load a flat parameter vector of length ``n_params`` into the torch network.
+
+        :param vector: the parameters in the order of :meth:`get_flat_parameters`, shape ``(n_params,)``
+        """
         vector = np.asarray(vector, dtype=np.float64)
         if vector.shape != (self.n_params,):
             raise ValueError(f"parameter vector must have shape ({self.n_params},), got {vector.shape}")
@@ -208,6 +220,9 @@ class LinearPolicy(BasePolicy):
         """Views of a (k, n_params) C-contiguous array as per-layer (W (k, out, in), b (k, out) | None).
 
         The views share memory with ``flat``: writing a row of ``flat`` changes that slot's layers.
+
+        :param flat: (k, n_params) C-contiguous array, one flat parameter vector per row (per slot)
+        :return: per layer, the (W, b) views (b None without ``bias``), input layer first
         """
         if flat.ndim != 2 or flat.shape[1] != self.n_params or not flat.flags.c_contiguous:
             raise ValueError(f"flat weights must be a C-contiguous (k, {self.n_params}) array, got {flat.shape}")
@@ -223,7 +238,10 @@ class LinearPolicy(BasePolicy):
         return views
 
     def batch_features(self, obs: np.ndarray) -> np.ndarray:
-        """Features (k, features_dim) of a batch of observations, as float64 numpy."""
+        """Features (k, features_dim) of a batch of observations, as float64 numpy.
+
+        :param obs: batch of k observations (numpy, as the VecEnv gives them)
+        """
         if self._fast_features:
             feats = np.asarray(obs, dtype=np.float64).reshape(len(obs), -1)
             return feats / 255.0 if self._scale_images else feats

@@ -40,11 +40,21 @@ class RamScaleWrapper(gym.ObservationWrapper, gym.utils.RecordConstructorArgs):
         self._seeded = False
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None) -> tuple[np.ndarray, dict[str, Any]]:
+        """Reset the env (a seed reaches the ALE only once when its episodes ignore it, see the class docstring).
+
+        :param seed: the reset seed (None: not reseeded)
+        :param options: passed on to the env's ``reset``
+        :return: the scaled first observation and the info dict
+        """
         if seed is not None and self.seed_once:
             seed, self._seeded = (None if self._seeded else seed), True
         return super().reset(seed=seed, options=options)
 
     def observation(self, observation: np.ndarray) -> np.ndarray:
+        """Scale a RAM observation from [0, 255] to [-1, 1] (float32).
+
+        :param observation: the 128 RAM bytes (uint8)
+        """
         return observation.astype(np.float32) / np.float32(127.5) - np.float32(1.0)
 
 

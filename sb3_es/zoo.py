@@ -37,7 +37,10 @@ def hyperparams_dir() -> Path:
 
 
 def default_config(algo: str) -> str:
-    """Path of the default YAML config of one of our zoo keys."""
+    """Path of the default YAML config of one of our zoo keys.
+
+    :param algo: a key of :data:`ZOO_ALGOS` (``"csa_es"``, ``"sep_cma_es"`` or ``"cma_es"``)
+    """
     if algo not in ZOO_ALGOS:
         raise ValueError(f"algo must be one of {sorted(ZOO_ALGOS)}, got {algo!r}")
     return str(hyperparams_dir() / f"{algo}.yml")
@@ -68,6 +71,9 @@ def convert_es_params(params: dict[str, Any]) -> dict[str, Any]:
     """rl-zoo3 converter from a trial's params to hyperparameters.
 
     ``restarts="none"`` becomes None, ``restart_from`` goes into ``restart_kwargs``; the rest keeps its name.
+
+    :param params: the trial's params, as :func:`sample_es_params` suggests them (left unchanged)
+    :return: hyperparameters for the algorithm's constructor
     """
     hyperparams = dict(params)
     restarts = hyperparams.pop("restarts", "none")

@@ -67,7 +67,16 @@ class CallbackSteps:
 
     # ------------------------------------------------------------------ in-process
     def vec_step(self, new_obs: np.ndarray, rewards: np.ndarray, dones: np.ndarray, infos: list, n_active: int) -> bool:
-        """Step hook of :func:`~sb3_es.common.evaluation.evaluate_candidates`; False when a callback stops."""
+        """Step hook of :func:`~sb3_es.common.evaluation.evaluate_candidates`; False when a callback stops.
+
+        :param new_obs: observations of all slots after the VecEnv step, as the policy sees them (at an episode
+            end the next episode's first one)
+        :param rewards: reward of every slot at this VecEnv step (0 for an idle slot)
+        :param dones: which slots' episodes ended at this VecEnv step
+        :param infos: info dict of every slot at this VecEnv step
+        :param n_active: number of slots that ran a task in this VecEnv step (the environment steps it took)
+        :return: False when a callback stopped training, else True
+        """
         if self.monitors:
             self._record_monitors(rewards, dones, infos)
         if self.pending == 0 and n_active == self.n_envs and self._merged is None:
@@ -81,7 +90,11 @@ class CallbackSteps:
         return self._flush()
 
     def finish(self, completed: bool) -> None:
-        """After the rollout: the last partial callback step, if any (not after a stop)."""
+        """After the rollout: the last partial callback step, if any (not after a stop).
+
+        :param completed: every task of the rollout ended (``RolloutResult.completed``); read only after a stop,
+            to tell whether the stop came on the generation's last callback step
+        """
         if self.stopped:
             self.stopped_at_end = completed and self.pending == 0 and self._merged is None
             return

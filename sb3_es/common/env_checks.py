@@ -41,6 +41,8 @@ def local_slots(env: VecEnv) -> list[gym.Env] | None:
 
     Other VecEnvs (SubprocVecEnv, ...) are not queried: an attribute their envs cannot send back
     (an unpicklable spec, a missing attribute) kills SubprocVecEnv's worker process.
+
+    :param env: a VecEnv, VecEnv wrappers (VecNormalize, ...) allowed on top
     """
     while isinstance(env, VecEnvWrapper):
         env = env.venv

@@ -65,18 +65,31 @@ class RolloutResult:
 
     def fitness(self, alive_bonus_offset: float = 0.0) -> np.ndarray:
         """Training fitness per candidate: mean over episodes of return + alive_bonus_offset * length (the return
-        of the clipped rewards when the rollout clipped them)."""
+        of the clipped rewards when the rollout clipped them).
+
+        :param alive_bonus_offset: added to the return once per environment step of the episode (its length)
+        :return: (n_candidates,) mean fitness of every candidate over its episodes
+        """
         returns = self.returns if self.clipped_returns is None else self.clipped_returns
         return (returns + alive_bonus_offset * self.lengths).mean(axis=1)
 
 
 def check_vec_env(env: VecEnv) -> VecNormalize | None:
-    """Return the VecNormalize of ``env`` (or None); raise a ValueError for an unsupported VecEnv wrapper."""
+    """Return the VecNormalize of ``env`` (or None); raise a ValueError for an unsupported VecEnv wrapper.
+
+    :param env: the VecEnv to check, optionally wrapped in the wrappers of
+        :data:`~sb3_es.common.vec_slots.SUPPORTED_WRAPPERS`
+    """
     return ObsChain(env).vec_normalize
 
 
 def merge_obs_moments(rms: RunningMeanStd, moments: tuple[np.ndarray, np.ndarray, np.ndarray]) -> None:
-    """Merge per-task moments into running statistics, in task order (exact parallel-variance formula)."""
+    """Merge per-task moments into running statistics, in task order (exact parallel-variance formula).
+
+    :param rms: the running statistics to update in place (VecNormalize's ``obs_rms``)
+    :param moments: per task (count, mean, var) of its observations (``RolloutResult.obs_moments``); tasks
+        with count 0 are skipped
+    """
     counts, means, variances = moments
     for count, mean, var in zip(counts, means, variances, strict=True):
         if count > 0:

@@ -89,7 +89,11 @@ def check_strategy_agrees(strategy: Any, population_size: int | str, sigma0: flo
 
 
 def checked_max_episode_steps(value: Any) -> int | None:
-    """``max_episode_steps`` as an int >= 1 or None; TypeError/ValueError naming it otherwise."""
+    """``max_episode_steps`` as an int >= 1 or None; TypeError/ValueError naming it otherwise.
+
+    :param value: the ``max_episode_steps`` given to the algorithm (an integer, not a bool, or None)
+    :return: ``value`` as a Python int, or None
+    """
     if value is None:
         return None
     if isinstance(value, bool) or not isinstance(value, numbers.Integral):
@@ -100,7 +104,11 @@ def checked_max_episode_steps(value: Any) -> int | None:
 
 
 def check_restarts(restarts: str | None, restart_kwargs: Any) -> None:
-    """Raise a ValueError/TypeError for a bad restart regime or options (options only with a regime)."""
+    """Raise a ValueError/TypeError for a bad restart regime or options (options only with a regime).
+
+    :param restarts: the algorithm's ``restarts`` (``"ipop"``, ``"bipop"`` or None)
+    :param restart_kwargs: the algorithm's ``restart_kwargs`` (a dict or None)
+    """
     if restart_kwargs is not None and not isinstance(restart_kwargs, dict):
         raise TypeError(f"restart_kwargs must be a dict or None, got {restart_kwargs!r}")
     if restarts is None:
@@ -133,7 +141,11 @@ def strategy_restart_options(restart_kwargs: dict[str, Any] | None) -> dict[str,
 
 
 def warn_unusual_hyperparameters(sigma0: float, n_eval_episodes: int) -> None:
-    """Warn on a ``sigma0`` outside :data:`SIGMA0_WARN_RANGE` and on more than :data:`N_EVAL_EPISODES_WARN` episodes."""
+    """Warn on a ``sigma0`` outside :data:`SIGMA0_WARN_RANGE` and on more than :data:`N_EVAL_EPISODES_WARN` episodes.
+
+    :param sigma0: the algorithm's initial step size
+    :param n_eval_episodes: the algorithm's number of episodes per candidate
+    """
     if not SIGMA0_WARN_RANGE[0] <= sigma0 <= SIGMA0_WARN_RANGE[1]:
         warnings.warn(
             f"sigma0={sigma0!r} is outside {SIGMA0_WARN_RANGE}: the search will hardly move or blow up", stacklevel=3

@@ -124,7 +124,11 @@ def start_method() -> str:
 
 
 def get_context(method: str) -> Any:
-    """The multiprocessing context for ``method``; the forkserver preloads sb3-es (when it is not running yet)."""
+    """The multiprocessing context for ``method``; the forkserver preloads sb3-es (when it is not running yet).
+
+    :param method: a start method, ``"fork"``, ``"forkserver"`` or ``"spawn"`` (see :func:`start_method`)
+    :return: the ``multiprocessing`` context of that start method
+    """
     ctx = mp.get_context(method)
     if method == "forkserver":
         ctx.set_forkserver_preload(FORKSERVER_PRELOAD)
@@ -285,7 +289,10 @@ def _keep_loopback(active: bool) -> Iterator[None]:
 
 
 def release_ray(ray: Any) -> None:
-    """One pool less on the Ray instance sb3-es opened; the last one shuts it down (all its processes exit)."""
+    """One pool less on the Ray instance sb3-es opened; the last one shuts it down (all its processes exit).
+
+    :param ray: the ``ray`` module (call it only for a pool whose :func:`init_ray` returned True)
+    """
     global _ray_users
     _ray_users = max(_ray_users - 1, 0)
     if _ray_users == 0 and ray.is_initialized():

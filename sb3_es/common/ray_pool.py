@@ -81,7 +81,14 @@ class RayWorkerPool:
             )
 
     def evaluate(self, candidates: np.ndarray, task_seeds: np.ndarray, obs_rms: tuple | None) -> RolloutResult:
-        """Hand out chunks to free actors (``ray.wait``); merge the results in task order."""
+        """Hand out chunks to free actors (``ray.wait``); merge the results in task order.
+
+        :param candidates: the candidates' flat weights, one row each
+        :param task_seeds: the seed of every episode, one row per candidate
+        :param obs_rms: (mean, var, count) of the observation statistics frozen for the generation (None without
+            observation normalization)
+        :return: the merged results of the actors
+        """
         ray = self._ray
         chunks = split_into_chunks(len(candidates), len(self._actors))
         args = [(candidates[c], task_seeds[c], obs_rms) for c in chunks]

@@ -78,7 +78,11 @@ def resolve_save_path(path: Any) -> Any:
 
 
 def resolve_load_path(path: Any) -> Any:
-    """The path SB3 would read (".zip" tried when the path does not exist); file objects unchanged."""
+    """The path SB3 would read (".zip" tried when the path does not exist); file objects unchanged.
+
+    :param path: str, ``pathlib.Path`` or a file object (returned as is)
+    :return: a ``pathlib.Path`` (with ".zip" when only that exists) or the file object
+    """
     if isinstance(path, io.IOBase):
         return path
     p = pathlib.Path(path)

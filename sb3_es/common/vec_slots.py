@@ -52,7 +52,12 @@ class SlotStepper:
         self.truncated = np.zeros(n, dtype=bool)
 
     def reset(self, slot: int, seed: int) -> np.ndarray:
-        """``reset(seed=seed)`` of one slot; returns its observation."""
+        """``reset(seed=seed)`` of one slot; returns its observation.
+
+        :param slot: index of the slot in the base VecEnv
+        :param seed: the reset seed of the slot's next episode
+        :return: the slot's first raw observation
+        """
         if self.envs is not None:
             return self.envs[slot].reset(seed=seed)[0]
         if self.remotes is not None:
@@ -63,6 +68,9 @@ class SlotStepper:
     def step(self, actions: np.ndarray, obs: np.ndarray, active: np.ndarray) -> tuple[np.ndarray, np.ndarray, list]:
         """Step the ``active`` slots only; write their raw next observations into ``obs``.
 
+        :param actions: action of every slot (the rows of idle slots are ignored)
+        :param obs: raw observation of every slot, updated in place at the active slots
+        :param active: boolean mask of the slots to step
         :return: rewards, dones (idle slots: 0 and False) and the info dicts (idle slots: empty)
         """
         n = len(active)
@@ -162,7 +170,11 @@ class ObsChain:
         return not self.stages
 
     def observe(self, raw_obs: np.ndarray) -> np.ndarray:
-        """Observations of all slots after a step (frame stacks shifted) as the policy sees them."""
+        """Observations of all slots after a step (frame stacks shifted) as the policy sees them.
+
+        :param raw_obs: the base VecEnv's observations of all slots; what VecNormalize sees of them is kept in
+            :attr:`norm_input`
+        """
         x = raw_obs
         for kind, stage in self.stages:
             if kind == "normalize":
@@ -175,7 +187,12 @@ class ObsChain:
         return x
 
     def restart(self, slot: int, raw_row: np.ndarray) -> tuple[np.ndarray, np.ndarray | None]:
-        """After a reset of ``slot``: its observation as the policy sees it, and as VecNormalize sees it."""
+        """After a reset of ``slot``: its observation as the policy sees it, and as VecNormalize sees it.
+
+        :param slot: index of the slot that was reset (its frame stack restarts)
+        :param raw_row: the slot's first raw observation from the base VecEnv
+        :return: the policy's observation and VecNormalize's input (None without observation normalization)
+        """
         x = raw_row[None]
         norm_input = None
         for kind, stage in self.stages:
@@ -205,7 +222,12 @@ class ObsChain:
 
 
 def build_worker_vec_env(base: VecEnv, wrappers: list[tuple[str, dict[str, Any]]]) -> VecEnv:
-    """Wrap a worker's DummyVecEnv as :meth:`ObsChain.worker_wrappers` described (VecNormalize frozen)."""
+    """Wrap a worker's DummyVecEnv as :meth:`ObsChain.worker_wrappers` described (VecNormalize frozen).
+
+    :param base: the worker's unwrapped VecEnv
+    :param wrappers: (name, kwargs) of every wrapper, innermost first, from :meth:`ObsChain.worker_wrappers`
+    :return: the wrapped VecEnv
+    """
     env = base
     for name, kwargs in wrappers:
         if name == "VecNormalize":
@@ -220,7 +242,14 @@ def build_worker_vec_env(base: VecEnv, wrappers: list[tuple[str, dict[str, Any]]
 
 
 def record_vec_monitor_episode(monitor: VecMonitor, info: dict, episode_return: float, length: int) -> None:
-    """Do what VecMonitor does at a real episode end: ``info["episode"]``, its count and its results file."""
+    """Do what VecMonitor does at a real episode end: ``info["episode"]``, its count and its results file.
+
+    :param monitor: a VecMonitor of the training env
+    :param info: the info dict of the episode's last step (gets ``info["episode"]``; read for the monitor's
+        ``info_keywords``)
+    :param episode_return: the episode's undiscounted return
+    :param length: the episode's length (environment steps)
+    """
     episode = {"r": episode_return, "l": length, "t": round(time.time() - monitor.t_start, 6)}
     for key in monitor.info_keywords:
         episode[key] = info[key]
@@ -231,7 +260,10 @@ def record_vec_monitor_episode(monitor: VecMonitor, info: dict, episode_return: 
 
 
 def slot_monitors(base: VecEnv) -> list[Monitor | None] | None:
-    """The Monitor of every slot of a DummyVecEnv (None for a slot without one); None for another VecEnv."""
+    """The Monitor of every slot of a DummyVecEnv (None for a slot without one); None for another VecEnv.
+
+    :param base: the unwrapped VecEnv under the VecEnv wrappers (:attr:`ObsChain.base`)
+    """
     if not isinstance(base, DummyVecEnv):
         return None
     monitors: list[Monitor | None] = []
@@ -243,7 +275,14 @@ def slot_monitors(base: VecEnv) -> list[Monitor | None] | None:
 
 
 def record_monitor_episode(monitor: Monitor, info: dict, episode_return: float, length: int) -> None:
-    """Do what a Monitor does at an episode end, for an episode its env did not run (it ran on a worker)."""
+    """Do what a Monitor does at an episode end, for an episode its env did not run (it ran on a worker).
+
+    :param monitor: the Monitor of the slot the episode would have run on in-process
+    :param info: the info dict of the episode's last step (gets ``info["episode"]``; read for the monitor's
+        ``info_keywords``)
+    :param episode_return: the episode's undiscounted return
+    :param length: the episode's length (environment steps)
+    """
     elapsed = time.time() - monitor.t_start
     episode = {"r": round(episode_return, 6), "l": length, "t": round(elapsed, 6)}
     for key in monitor.info_keywords:

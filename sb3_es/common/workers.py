@@ -68,7 +68,10 @@ class SpecEnvFactory:
         return gym.make(self.spec)
 
     def warn_if_env_differs(self, envs: list[gym.Env]) -> None:
-        """Warn when the training env objects differ from a fresh build (changed after ``gym.make``)."""
+        """Warn when the training env objects differ from a fresh build (changed after ``gym.make``).
+
+        :param envs: the gymnasium envs of the training VecEnv's slots (a DummyVecEnv's ``envs``); one warning at most
+        """
         rebuilt = self()
         try:
             for env in envs:
@@ -152,6 +155,15 @@ class WorkerState:
         self.clip_reward = spec.clip_reward
 
     def evaluate(self, candidates: np.ndarray, task_seeds: np.ndarray, obs_rms: tuple | None) -> tuple:
+        """Evaluate a chunk of candidates on this worker's envs, with the given observation statistics.
+
+        :param candidates: the candidates' flat weights, one row each
+        :param task_seeds: the seed of every episode, one row per candidate
+        :param obs_rms: (mean, var, count) of the observation statistics frozen for the generation (None without
+            observation normalization)
+        :return: returns, lengths, observation moments, first observations, last info dicts and clipped returns
+            (the fields of :class:`RolloutResult` that :func:`merge_results` joins)
+        """
         if obs_rms is not None:
             rms = self.vec_normalize.obs_rms
             rms.mean, rms.var, rms.count = obs_rms
@@ -308,7 +320,14 @@ class ProcessWorkerPool:
         return [p.pid for p, _ in self._workers]
 
     def evaluate(self, candidates: np.ndarray, task_seeds: np.ndarray, obs_rms: tuple | None) -> RolloutResult:
-        """Hand out contiguous chunks of candidates to free workers; merge the results in task order."""
+        """Hand out contiguous chunks of candidates to free workers; merge the results in task order.
+
+        :param candidates: the candidates' flat weights, one row each
+        :param task_seeds: the seed of every episode, one row per candidate
+        :param obs_rms: (mean, var, count) of the observation statistics frozen for the generation (None without
+            observation normalization)
+        :return: the merged results of the workers
+        """
         chunks = split_into_chunks(len(candidates), len(self._workers))
         messages = [("evaluate", (candidates[c], task_seeds[c], obs_rms)) for c in chunks]
         queue = list(range(len(chunks)))[::-1]
@@ -390,7 +409,14 @@ def _close_parent_end(conn: Connection) -> None:
 
 
 def make_worker_pool(backend: str, n_workers: int, spec: WorkerSpec, address: str | None = None) -> Any:
-    """Create the pool for ``worker_backend`` ("process" or "ray")."""
+    """Create the pool for ``worker_backend`` ("process" or "ray").
+
+    :param backend: ``"process"`` (:class:`ProcessWorkerPool`) or ``"ray"`` (:class:`~sb3_es.common.ray_pool.RayWorkerPool`)
+    :param n_workers: number of worker processes or Ray actors
+    :param spec: what each worker builds
+    :param address: Ray cluster address (only with ``"ray"``; None: ``$RAY_ADDRESS`` or a new local instance)
+    :return: the started pool (``evaluate``, ``close``)
+    """
     if backend == "process":
         return ProcessWorkerPool(n_workers, spec)
     if backend == "ray":

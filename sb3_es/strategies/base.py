@@ -45,17 +45,29 @@ LARGE_POPULATION_SIZE = 10_000
 
 
 def default_population_size(n: int) -> int:
-    """lambda = 4 + floor(3 ln n), tutorial eq. (48)."""
+    """lambda = 4 + floor(3 ln n), tutorial eq. (48).
+
+    :param n: dimension of the search space (number of policy weights), >= 1
+    """
     return 4 + math.floor(3 * math.log(n))
 
 
 def paper_population_size(n: int) -> int:
-    """lambda_def = min(128, max(32, floor(n / 2))), the paper's appendix table of ES hyperparameters."""
+    """lambda_def = min(128, max(32, floor(n / 2))), the paper's appendix table of ES hyperparameters.
+
+    :param n: dimension of the search space (number of policy weights), >= 1
+    """
     return min(128, max(32, n // 2))
 
 
 def resolve_population_size(population_size: int | str | None, n: int) -> int:
-    """Turn the ``population_size`` argument into an int (None means ``"default"``)."""
+    """Turn the ``population_size`` argument into an int (None means ``"default"``).
+
+    :param population_size: an int >= 2, ``"default"`` (:func:`default_population_size`), ``"paper"``
+        (:func:`paper_population_size`) or None; a TypeError/ValueError otherwise
+    :param n: dimension of the search space (number of policy weights), >= 1
+    :return: lambda
+    """
     if population_size is None or (isinstance(population_size, str) and population_size == "default"):
         return default_population_size(n)
     if isinstance(population_size, str):
@@ -73,7 +85,11 @@ def resolve_population_size(population_size: int | str | None, n: int) -> int:
 
 
 def pop_strategy_name(state: dict[str, Any], expected: str) -> dict[str, Any]:
-    """A copy of ``state`` without its "strategy" entry, which must name ``expected`` (ValueError otherwise)."""
+    """A copy of ``state`` without its "strategy" entry, which must name ``expected`` (ValueError otherwise).
+
+    :param state: a strategy's ``get_state()`` (left unchanged)
+    :param expected: class name of the strategy that loads it
+    """
     state = dict(state)
     name = state.pop("strategy", None)
     if name != expected:
@@ -242,6 +258,10 @@ class EvolutionStrategy:
 
     @rng_state.setter
     def rng_state(self, state: dict[str, Any]) -> None:
+        """Restore the random generator's state (a copy is set).
+
+        :param state: a state read from ``rng_state``
+        """
         self._rng.bit_generator.state = copy.deepcopy(state)
 
     def ask(self) -> NDArray[np.float64]:

@@ -77,7 +77,10 @@ class PendingDecomposition:
 
     def compute(self, work: NDArray[np.float64]) -> None:
         """Decompose ``work`` (a copy of C's lower triangle, destroyed); errors other than a broken C are kept
-        for :meth:`join` to raise in the caller."""
+        for :meth:`join` to raise in the caller.
+
+        :param work: (n, n) array whose lower triangle holds the snapshot of C; overwritten by the decomposition
+        """
         try:
             # numpy's eigh (syevd): unlike scipy's LAPACK wrappers it releases the GIL during the call
             eigenvalues, vectors = _eigh(work, large=False)
@@ -265,7 +268,10 @@ class CMAStrategy(CovarianceAdaptation):
         return state
 
     def set_state(self, state: dict[str, Any]) -> None:
-        """As :meth:`EvolutionStrategy.set_state`; a pending decomposition is adopted at the same generation."""
+        """As :meth:`EvolutionStrategy.set_state`; a pending decomposition is adopted at the same generation.
+
+        :param state: the dict returned by ``get_state`` (with the pending decomposition's result, if any)
+        """
         state = dict(state)
         eigenvalues = state.pop("_pending_eigenvalues", None)
         vectors = state.pop("_pending_vectors", None)

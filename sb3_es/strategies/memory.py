@@ -99,7 +99,10 @@ def available_memory_bytes() -> int | None:
 
 
 def gigabytes(nbytes: float) -> str:
-    """``nbytes`` as decimal gigabytes for messages, e.g. "2.29 GB", "2,240.05 GB", "0.0124 GB"."""
+    """``nbytes`` as decimal gigabytes for messages, e.g. "2.29 GB", "2,240.05 GB", "0.0124 GB".
+
+    :param nbytes: a number of bytes
+    """
     gb = nbytes / 1e9
     return f"{gb:,.2f} GB" if gb >= 1 else f"{gb:.3g} GB"
 

@@ -282,6 +282,10 @@ class RestartStrategy:
 
     @rng_state.setter
     def rng_state(self, state: dict[str, Any]) -> None:
+        """Restore the current run's random generator state.
+
+        :param state: a state read from ``rng_state``
+        """
         self._inner.rng_state = state
 
     def set_mean(self, mean: ArrayLike) -> None:

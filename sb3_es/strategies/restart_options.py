@@ -50,12 +50,20 @@ STAGNATION_TESTS = ("best", "median")
 STAGNATION_FRACTION = 0.3
 
 def default_history_length(n: int, population_size: int) -> int:
-    """10 + ceil(30 n / lambda) generations: Hansen (2009)'s TolHistFun/EqualFunValues window (pycma's tolfun)."""
+    """10 + ceil(30 n / lambda) generations: Hansen (2009)'s TolHistFun/EqualFunValues window (pycma's tolfun).
+
+    :param n: dimension of the search space
+    :param population_size: lambda, the population size of the run
+    """
     return 10 + math.ceil(30 * n / population_size)
 
 
 def default_stagnation_generations(n: int, population_size: int) -> int:
-    """120 + ceil(30 n / lambda) generations: the shortest window of Hansen (2009)'s Stagnation criterion."""
+    """120 + ceil(30 n / lambda) generations: the shortest window of Hansen (2009)'s Stagnation criterion.
+
+    :param n: dimension of the search space
+    :param population_size: lambda, the population size of the run
+    """
     return 120 + math.ceil(30 * n / population_size)
 
 
