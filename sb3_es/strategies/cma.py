@@ -47,7 +47,7 @@ BACKGROUND_MIN_N = SMALL_N + 1
 #: snapshot: the work then has 2 I generations to run beside the evaluation instead of I. At Humanoid-v4's n = 6392
 #: and lambda 128 (I = 10) one decomposition takes about 40 s on a core and the first generations (falls after ~45
 #: steps) 3.3 s each, so with I the caller waited at every adoption; 2 I generations are 66 s. Measured on
-#: benchmark functions (docs/cma_es.md), the staler factor costs no evaluations.
+#: benchmark functions (docs/cma_es.md), the staler factor costs at most 8% more evaluations (n = 10 and 40).
 BACKGROUND_INTERVAL_FACTOR = 2
 
 def _eigh(work: NDArray[np.float64], large: bool) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
