@@ -87,11 +87,20 @@ class _StopAfter(BaseCallback):
         self.seconds, self.raise_when_done = seconds, raise_when_done
         self.start: float | None = None
         self.steps_at_start = 0
+        self.last = 0.0  # time and step count at the latest step
+        self.last_steps = 0
+
+    def steps_per_second(self) -> float:
+        """Steps/s between the first and the latest step seen (an ES drops an unfinished generation's steps from
+        ``num_timesteps`` when ``learn`` stops inside it, so the count is taken here, while they run)."""
+        assert self.start is not None
+        return (self.last_steps - self.steps_at_start) / (self.last - self.start)
 
     def _on_step(self) -> bool:
         now = time.perf_counter()
         if self.start is None:
             self.start, self.steps_at_start = now, self.model.num_timesteps
+        self.last, self.last_steps = now, self.model.num_timesteps
         if now - self.start < self.seconds:
             return True
         if self.raise_when_done:
@@ -112,7 +121,7 @@ def learn_steps_per_second(make_model, seconds: float, raise_when_done: bool = F
         model.learn(10**12, callback=stop, reset_num_timesteps=False)
     except _TimeUp:
         pass
-    return (model.num_timesteps - stop.steps_at_start) / (time.perf_counter() - stop.start)
+    return stop.steps_per_second()
 
 
 def main() -> None:
