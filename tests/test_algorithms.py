@@ -1,10 +1,8 @@
 """CSAES / SepCMAES / CMAES as SB3 algorithms: convergence, callbacks, logging, save/load, exact resume."""
 
-import csv
 import glob
 import math
 import os
-import warnings
 
 import gymnasium as gym
 import numpy as np
@@ -23,23 +21,18 @@ from stable_baselines3.common.logger import configure
 from stable_baselines3.common.running_mean_std import RunningMeanStd
 from stable_baselines3.common.vec_env import SubprocVecEnv, VecNormalize
 
+from conftest import assert_same_training, normalized_env, read_progress
+
 from sb3_es import CMAES, CSAES, SepCMAES
 from sb3_es.common.evaluation import RolloutResult, evaluate_candidates
 
 ALGOS = [CSAES, SepCMAES, CMAES]
 
 
-@pytest.fixture(autouse=True)
-def _quiet():
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", DeprecationWarning)
-        yield
-
-
 def _first_solved(algo, seed, tmp_path):
     """Paper setting for CartPole-v1 (sigma0 0.1, population 4, observation normalization):
     timesteps of the first EvalCallback evaluation (10 episodes) with mean >= 475, or None."""
-    env = VecNormalize(make_vec_env("CartPole-v1"), norm_obs=True, norm_reward=False)
+    env = normalized_env("CartPole-v1", n_envs=1)
     model = algo("LinearPolicy", env, sigma0=0.1, population_size=4, seed=seed)
     eval_env = VecNormalize(make_vec_env("CartPole-v1", seed=1000 + seed), norm_reward=False, training=False)
     eval_cb = EvalCallback(
@@ -56,6 +49,7 @@ def _first_solved(algo, seed, tmp_path):
     return int(timesteps[np.argmax(solved)]) if solved.any() else None
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("algo", ALGOS)
 def test_cartpole_solved_within_20k_steps(algo, tmp_path):
     """The paper needs 2-3e3 steps in its best run. Over seeds 0-9 we measured 29 of 30 runs solved
@@ -124,8 +118,7 @@ def test_logger_keys_and_tensorboard(tmp_path):
     assert glob.glob(str(tmp_path / "tb" / "cma_1" / "events.out.tfevents.*"))
     model.set_logger(configure(str(tmp_path / "csv"), ["csv"]))
     model.learn(600, log_interval=1, reset_num_timesteps=False)
-    with open(tmp_path / "csv" / "progress.csv") as f:
-        keys = set(next(csv.reader(f)))
+    keys = set(read_progress(tmp_path / "csv")[0])
     expected = {
         "rollout/ep_rew_mean",
         "rollout/ep_len_mean",
@@ -149,9 +142,23 @@ def test_predict_uses_mean_and_best_candidate_is_kept():
     expected = int(np.argmax(model.strategy.mean.reshape(2, 4) @ obs))
     assert action == expected
     assert model.best_candidate is not None and model.best_candidate.shape == (8,)
+    assert not np.array_equal(model.best_candidate, model.strategy.mean)
     best = model.policy_from_weights(model.best_candidate)
-    returns, _ = evaluate_policy(best, make_vec_env("CartPole-v1", seed=0), n_eval_episodes=2)
-    assert returns > 0
+    np.testing.assert_array_equal(best.get_flat_parameters(), model.best_candidate.astype(np.float32))
+    np.testing.assert_allclose(model.policy.get_flat_parameters(), model.strategy.mean, rtol=1e-6)  # a copy: unchanged
+    # SB3's evaluate_policy plays the best candidate's own actions, argmax(W obs), not the mean's
+    returns, _ = evaluate_policy(best, make_vec_env("CartPole-v1", seed=0), n_eval_episodes=2, return_episode_rewards=True)
+    env, played = gym.make("CartPole-v1"), []
+    obs, _ = env.reset(seed=0)
+    weights = model.best_candidate.reshape(2, 4)
+    while len(played) < 2:
+        steps, done = 0, False
+        while not done:
+            obs, _, terminated, truncated, _ = env.step(int(np.argmax(weights @ obs)))
+            steps, done = steps + 1, terminated or truncated
+        played.append(float(steps))
+        obs, _ = env.reset()
+    assert returns == played
     # one episode per candidate, no offset, the window holds them all: the best fitness is the best episode return
     assert len(model.ep_info_buffer) == model.strategy.generation * 4
     assert model.best_fitness == max(ep["r"] for ep in model.ep_info_buffer)
@@ -221,7 +228,7 @@ def test_observation_moments_are_exact_and_slot_independent():
     policy = CSAES("LinearPolicy", "Pendulum-v1", population_size=3).policy
     moments = []
     for n_envs in (1, 2):
-        env = VecNormalize(make_vec_env("Pendulum-v1", n_envs=n_envs), norm_obs=True, norm_reward=False)
+        env = normalized_env(n_envs=n_envs)
         before = env.obs_rms.count
         result = evaluate_candidates(env, policy, candidates, seeds)
         assert env.obs_rms.count == before and env.training  # frozen during the rollout, flag restored
@@ -267,18 +274,14 @@ def test_save_load_round_trip(algo, tmp_path):
     assert loaded.sigma0 == model.sigma0 and loaded.population_size == 6
 
 
-def _make_normalized_env():
-    return VecNormalize(make_vec_env("Pendulum-v1", n_envs=2), norm_obs=True, norm_reward=False)
-
-
 @pytest.mark.parametrize("algo", ALGOS)
 def test_exact_resume_after_save_load(algo, tmp_path):
     """learn(N), save, load, learn(M) == learn(N), learn(M): parameters, sigma, RNG, VecNormalize stats."""
-    reference = algo("LinearPolicy", _make_normalized_env(), population_size=5, seed=3)
+    reference = algo("LinearPolicy", normalized_env(), population_size=5, seed=3)
     reference.learn(1200)
     reference.learn(1200, reset_num_timesteps=False)
 
-    first = algo("LinearPolicy", _make_normalized_env(), population_size=5, seed=3)
+    first = algo("LinearPolicy", normalized_env(), population_size=5, seed=3)
     first.learn(1200)
     first.save(tmp_path / "model.zip")
     first.get_env().save(str(tmp_path / "vecnormalize.pkl"))
@@ -286,10 +289,7 @@ def test_exact_resume_after_save_load(algo, tmp_path):
     resumed = algo.load(tmp_path / "model.zip", env=env)
     resumed.learn(1200, reset_num_timesteps=False)
 
-    assert resumed.num_timesteps == reference.num_timesteps
-    np.testing.assert_array_equal(resumed.strategy.mean, reference.strategy.mean)
-    assert resumed.strategy.sigma == reference.strategy.sigma
-    np.testing.assert_array_equal(resumed.get_env().obs_rms.mean, reference.get_env().obs_rms.mean)
+    assert_same_training(resumed, reference)
 
 
 class _EpisodeLengths(BaseCallback):
@@ -306,7 +306,7 @@ class _EpisodeLengths(BaseCallback):
 
 
 def test_vecnormalize_statistics_update_during_rollouts():
-    env = _make_normalized_env()
+    env = normalized_env()
     model = CSAES("LinearPolicy", env, population_size=4, seed=0)
     lengths = []
     model.learn(1000, callback=_EpisodeLengths(lengths))
@@ -397,11 +397,6 @@ class _SuccessIfLong(gym.Wrapper):
         return obs, reward, terminated, truncated, info
 
 
-def _progress(path):
-    with open(path / "progress.csv") as f:
-        return list(csv.DictReader(f))
-
-
 def test_success_rate_is_logged_from_is_success(tmp_path):
     env = make_vec_env("CartPole-v1", n_envs=2, wrapper_class=_SuccessIfLong)
     model = CSAES("LinearPolicy", env, population_size=4, sigma0=0.5, seed=0, stats_window_size=10_000)
@@ -409,7 +404,7 @@ def test_success_rate_is_logged_from_is_success(tmp_path):
     model.learn(1500, log_interval=1)
     expected = [ep["l"] > 20 for ep in model.ep_info_buffer]
     assert list(model.ep_success_buffer) == expected and 0 < sum(expected) < len(expected)
-    assert float(_progress(tmp_path)[-1]["rollout/success_rate"]) == pytest.approx(np.mean(expected))
+    assert float(read_progress(tmp_path)[-1]["rollout/success_rate"]) == pytest.approx(np.mean(expected))
 
 
 @pytest.mark.parametrize("algo", ALGOS)
@@ -437,13 +432,13 @@ def test_logged_returns_are_the_monitors_and_fitness_is_the_wrapped_reward(subpr
     assert len(model.ep_info_buffer) == 5 * model.strategy.generation
     assert all(ep["r"] == ep["l"] for ep in model.ep_info_buffer)
     assert model.best_fitness == 0.5 * max(ep["l"] for ep in model.ep_info_buffer)
-    last = _progress(tmp_path)[-1]
+    last = read_progress(tmp_path)[-1]
     assert float(last["rollout/ep_rew_mean"]) == float(last["rollout/ep_len_mean"])
 
 
 @pytest.mark.parametrize("n_envs", [1, 3])
 def test_vecnormalize_count_is_exactly_the_training_steps(n_envs):
-    env = VecNormalize(make_vec_env("Pendulum-v1", n_envs=n_envs), norm_obs=True, norm_reward=False)
+    env = normalized_env(n_envs=n_envs)
     model = CSAES("LinearPolicy", env, population_size=6, seed=0)
     initial = RunningMeanStd().count  # RunningMeanStd starts at count epsilon = 1e-4
     model.learn(1200)

@@ -15,6 +15,7 @@ from sb3_es.benchmark import SUMMARY_FIELDS, checkpoints, main, plot_curves, rec
 from sb3_es.common.callbacks import EVALUATIONS_FILE
 
 
+@pytest.mark.slow
 def test_run_then_report(tmp_path, capsys):
     logs, out, records = tmp_path / "logs", tmp_path / "results", tmp_path / "records"
     # its own checkpoint folder: the default is the campaign's committed one, whose runs in progress come and go
@@ -36,7 +37,7 @@ def test_run_then_report(tmp_path, capsys):
         f"{a}/CartPole-v1/seed_{s}.csv" for a in ("ars_v1", "csa_es") for s in (0, 1)]  # fmt: skip
     with open(records / "csa_es" / "CartPole-v1" / "seed_0.csv") as f:
         rows = list(csv.DictReader(f))
-    assert [int(r["timesteps"]) >= t for r, t in zip(rows, (1000, 2000), strict=True)]
+    assert all(int(r["timesteps"]) >= t for r, t in zip(rows, (1000, 2000), strict=True))
     assert {r["candidate_normalization"] for r in rows} == {"generation"} and all(r["candidate_median"] for r in rows)
 
     # resumable: recorded runs are skipped even without their log folder (a fresh machine); a run killed half-way
@@ -116,9 +117,11 @@ def test_run_then_report(tmp_path, capsys):
     assert (out / "summary.csv").read_text() == before
 
 
-def test_cli_rejects_unknown_names(tmp_path):
-    proc = subprocess.run([sys.executable, "-m", "sb3_es.benchmark", "run", "--algos", "a2c"], capture_output=True, text=True)
-    assert proc.returncode == 2 and "invalid choice: 'a2c'" in proc.stderr
+def test_cli_rejects_unknown_names(tmp_path, capsys):
+    # argparse's exit, in this process (`python -m sb3_es.benchmark` itself runs in the slow tests' subprocesses)
+    with pytest.raises(SystemExit) as exited:
+        main(["run", "--algos", "a2c"])
+    assert exited.value.code == 2 and "invalid choice: 'a2c'" in capsys.readouterr().err
     with pytest.raises(ValueError, match="unknown env 'Pong'"):
         main(["run", "--envs", "Pong", "--log-folder", str(tmp_path)])
     with pytest.raises(ValueError, match="--seeds must be >= 1 and --first-seed >= 0, got 0 and 0"):
@@ -323,6 +326,7 @@ def _final_mean(root):
     return CSAES.load(model, device="cpu").strategy.mean
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("signal_to", ["group", "zoo", "group_term"])
 def test_a_stopped_run_is_not_recorded_and_resumes_exactly_from_its_checkpoint(tmp_path, signal_to):
     """Ctrl-C (to the process group, or SIGINT to the rl-zoo3 process alone, after which rl-zoo3 saves the model and
@@ -353,6 +357,7 @@ def test_a_stopped_run_is_not_recorded_and_resumes_exactly_from_its_checkpoint(t
         progress["seconds"])  # both segments' wall time
 
 
+@pytest.mark.slow
 def test_stop_after_checkpoints_the_runs_in_progress_and_starts_no_more(tmp_path, capsys):
     """--stop-after stops a run in progress with a checkpoint and does not start the next."""
     args = [*PENDULUM, "--seeds", "2", "--budget-scale", "4", *_folders(tmp_path)]  # 2e6 steps: >= 1 min
@@ -489,6 +494,7 @@ def test_report_puts_the_baselines_beside_the_paper_and_times_the_threshold(tmp_
     assert "| CartPole-v1 | 475 | 0.2 (1) | inf (1) | 7.5 \u2020 (2) |" in "\n".join(wall_clock_table(rows, timing))
 
 
+@pytest.mark.slow
 def test_a_seed_in_progress_in_another_run_is_skipped_not_trained_twice(tmp_path, capsys):
     """Two `run`s on the same folders: a seed whose lock another process holds is skipped with a message (before, both
     trained it into the same seed folder and committed the record twice); once the lock is free it is trained, and a

@@ -213,15 +213,17 @@ def test_eval_env_gets_the_training_envs_wrappers():
 
 
 def test_training_clock_excludes_evaluation_time_and_continues_after_a_resume(tmp_path):
-    """Each evaluation row has the wall-clock seconds of training so far: an evaluation env that sleeps 0.2 s a step
+    """Each evaluation row has the wall-clock seconds of training so far: an evaluation env that sleeps 0.05 s a step
     (CartPole episodes of ~10 steps at least, 2 episodes per policy) adds nothing to it; a continued run goes on
     from the last kept row's clock. The slow episodes end after 20 steps: a policy that balances would otherwise make
     each evaluation take minutes (6 min for this test on the oldest supported versions, whose trajectory differs)."""
     import time as time_module
 
+    pause = 0.05
+
     class Slow(gym.Wrapper):
         def step(self, action):
-            time_module.sleep(0.2)
+            time_module.sleep(pause)
             return self.env.step(action)
 
     points = [500, 1000, 1500]
@@ -234,7 +236,7 @@ def test_training_clock_excludes_evaluation_time_and_continues_after_a_resume(tm
     data = np.load(tmp_path / EVALUATIONS_FILE)
     clock = data["train_seconds"]
     assert len(clock) == 2 and np.all(np.diff(clock) >= 0) and clock[0] >= 0
-    evaluation = 2 * 2 * 10 * 0.2  # at least this long per evaluation (mean policy and best candidate, 2 episodes each)
+    evaluation = 2 * 2 * 10 * pause  # at least this long per evaluation (mean policy and best candidate, 2 episodes each)
     assert elapsed - clock[-1] >= 2 * evaluation - 1e-6  # both evaluations left out of the training time
     assert clock[-1] < elapsed - 2 * evaluation + 1.0
     assert len(data["load"]) == 2 and np.all(np.isfinite(data["load"]))

@@ -17,15 +17,13 @@ import numpy as np
 import pytest
 from threadpoolctl import threadpool_info
 
+from conftest import assert_same_training, sphere
+
 import sb3_es.strategies.cma as cma_module
 from sb3_es.common.decomposition_thread import THREADS
 from sb3_es.strategies import CMAStrategy, RestartStrategy
 
 N, LAMBDA = 200, 8  # lazy interval 5; 10 in background mode (BACKGROUND_INTERVAL_FACTOR 2)
-
-
-def sphere(x):
-    return np.sum(x**2, axis=1)
 
 
 def step(es):
@@ -230,10 +228,8 @@ def test_cmaes_model_save_load_while_pending_resumes_exactly(background, tmp_pat
     assert resumed.strategy.decomposition_pending
     resumed.learn(3000, reset_num_timesteps=False)
 
-    assert resumed.num_timesteps == reference.num_timesteps
-    np.testing.assert_array_equal(resumed.strategy.mean, reference.strategy.mean)
+    assert_same_training(resumed, reference)
     np.testing.assert_array_equal(resumed.strategy.B, reference.strategy.B)
-    assert resumed.strategy.sigma == reference.strategy.sigma
     for m in (reference, first, resumed):
         m.strategy.close()
 

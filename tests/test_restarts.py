@@ -8,6 +8,8 @@ import warnings
 import numpy as np
 import pytest
 
+from conftest import assert_same_training, minimize, normalized_env, read_progress, sphere
+
 from sb3_es.strategies import (
     RESTART_OPTIONS,
     CMAStrategy,
@@ -20,11 +22,10 @@ from sb3_es.strategies import (
 )
 
 ALL = [CSAStrategy, SepCMAStrategy, CMAStrategy]
-TARGET = 1e-8
-
-
-def sphere(x):
-    return np.sum(x**2, axis=1)
+TARGET = 1e-8  # conftest.minimize's default target
+#: the runs below end in flat fitness, collapsed step sizes and degenerate distributions on purpose: their RuntimeWarnings
+#: are expected (pytest.warns still sees them where a test asks for one)
+pytestmark = pytest.mark.filterwarnings("ignore::RuntimeWarning")
 
 
 def rastrigin(x):
@@ -34,22 +35,6 @@ def rastrigin(x):
 def rastrigin_start(seed, n=10):
     """x0 of benchmarks/restarts_rastrigin.py for this seed."""
     return np.random.default_rng(1000 + seed).uniform(-4, 4, n)
-
-
-def minimize(es, f, budget, target=TARGET, until_restart=False):
-    """ask/tell until f < target, ``budget`` evaluations (or the first restart); return (best f, evaluations)."""
-    evals, best = 0, math.inf
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", RuntimeWarning)
-        while evals < budget and best >= target:
-            x = es.ask()
-            fx = f(x)
-            es.tell(x, fx)
-            evals += len(fx)
-            best = min(best, float(fx.min()))
-            if until_restart and getattr(es, "restarts", 0) > 0:
-                break
-    return best, evals
 
 
 # ---------------------------------------------------------------------------- where restarts help
@@ -410,13 +395,6 @@ def _algorithms():
     return [CSAES, SepCMAES, CMAES]
 
 
-def _normalized_pendulum():
-    from stable_baselines3.common.env_util import make_vec_env
-    from stable_baselines3.common.vec_env import VecNormalize
-
-    return VecNormalize(make_vec_env("Pendulum-v1", n_envs=2), norm_obs=True, norm_reward=False)
-
-
 #: criteria that fire within a few Pendulum generations
 QUICK = dict(stagnation_generations=1)
 
@@ -437,8 +415,6 @@ def test_algorithm_without_firing_restarts_equals_the_plain_algorithm(algo):
 
 @pytest.mark.parametrize("regime", ["ipop", "bipop"])
 def test_restarts_are_logged_and_the_best_candidate_is_kept(regime, tmp_path):
-    import csv
-
     from stable_baselines3.common.logger import configure
 
     from sb3_es import CSAES
@@ -447,8 +423,7 @@ def test_restarts_are_logged_and_the_best_candidate_is_kept(regime, tmp_path):
                   stats_window_size=10**6)  # fmt: skip
     model.set_logger(configure(str(tmp_path), ["csv"]))
     model.learn(16_000, log_interval=1)
-    with open(tmp_path / "progress.csv") as f:
-        rows = list(csv.DictReader(f))
+    rows = read_progress(tmp_path)
     restarts = [int(float(row["train/restarts"])) for row in rows]
     sizes = [int(float(row["train/population_size"])) for row in rows]
     assert restarts[-1] == model.strategy.restarts >= 2 and restarts == sorted(restarts)
@@ -469,11 +444,11 @@ def test_exact_resume_after_save_load_across_restarts(algo, regime, tmp_path):
     from stable_baselines3.common.vec_env import VecNormalize
 
     kwargs = dict(population_size=4, seed=3, restarts=regime, restart_kwargs=QUICK)
-    reference = algo("LinearPolicy", _normalized_pendulum(), **kwargs)
+    reference = algo("LinearPolicy", normalized_env(), **kwargs)
     reference.learn(4000)
     reference.learn(4000, reset_num_timesteps=False)
 
-    first = algo("LinearPolicy", _normalized_pendulum(), **kwargs)
+    first = algo("LinearPolicy", normalized_env(), **kwargs)
     first.learn(4000)
     assert first.strategy.restarts >= 1
     first.save(tmp_path / "model.zip")
@@ -485,11 +460,8 @@ def test_exact_resume_after_save_load_across_restarts(algo, regime, tmp_path):
 
     assert resumed.strategy.restarts > first.strategy.restarts  # restarts after the load too
     assert resumed.strategy.runs == reference.strategy.runs
-    assert resumed.num_timesteps == reference.num_timesteps
-    np.testing.assert_array_equal(resumed.strategy.mean, reference.strategy.mean)
-    assert resumed.strategy.sigma == reference.strategy.sigma
+    assert_same_training(resumed, reference)
     np.testing.assert_array_equal(resumed.best_candidate, reference.best_candidate)
-    np.testing.assert_array_equal(resumed.get_env().obs_rms.mean, reference.get_env().obs_rms.mean)
 
 
 def test_a_model_saved_before_the_stagnation_history_existed_loads_and_resumes(tmp_path, monkeypatch):
@@ -529,7 +501,7 @@ def test_restarts_on_two_workers_match_in_process():
 
     results = []
     for n_workers in (1, 2):
-        model = SepCMAES("LinearPolicy", _normalized_pendulum(), population_size=4, seed=1, n_workers=n_workers,
+        model = SepCMAES("LinearPolicy", normalized_env(), population_size=4, seed=1, n_workers=n_workers,
                          restarts="ipop", restart_kwargs=QUICK)  # fmt: skip
         model.learn(8000)
         results.append(model)

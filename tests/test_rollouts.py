@@ -386,7 +386,10 @@ def test_num_timesteps_is_exactly_the_steps_the_monitors_record(vec_env_cls, n_w
     """issue "trust, second round", item 3: make_vec_env(CartPole-v1, n_envs=4, monitor_dir=d), CSAES with population 4,
     learn(3000): the Monitor files held 3788 steps and num_timesteps was 3773 (each generation's last, partial callback
     step counted n_envs). Now both are the sum of the episode lengths, and callbacks see the same count."""
-    env = make_vec_env("CartPole-v1", n_envs=4, seed=0, monitor_dir=str(tmp_path), vec_env_cls=vec_env_cls)
+    # fork: SubprocVecEnv's default forkserver costs seconds per process to start and is not what this test is about
+    kwargs = dict(start_method="fork") if vec_env_cls is SubprocVecEnv else None
+    env = make_vec_env("CartPole-v1", n_envs=4, seed=0, monitor_dir=str(tmp_path), vec_env_cls=vec_env_cls,
+                       vec_env_kwargs=kwargs)  # fmt: skip
     counter = _StepCounter()
     model = CSAES("LinearPolicy", env, seed=0, population_size=4, n_workers=n_workers).learn(3000, callback=counter)
     env.close()

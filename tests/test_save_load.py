@@ -21,19 +21,14 @@ from stable_baselines3.common.callbacks import BaseCallback, CheckpointCallback
 from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.vec_env import VecNormalize
 
+from conftest import assert_same_training, normalized_env
+
 from sb3_es import CMAES, CSAES, SepCMAES
 from sb3_es.common import obs_statistics
 from sb3_es.common.base_es import STRATEGY_STATE_FILE
 
 ALGOS = [CSAES, SepCMAES, CMAES]
 DATA = pathlib.Path(__file__).parent / "data"
-
-
-@pytest.fixture(autouse=True)
-def _quiet():
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", DeprecationWarning)
-        yield
 
 
 # ---------------------------------------------------------------------------------------------- SB3 parameter API
@@ -88,28 +83,19 @@ def test_load_kwargs_for_the_strategy_must_agree_with_the_saved_state(tmp_path):
 
 
 # ---------------------------------------------------------------------------------------------- exact resume
-def _normalized(n_envs=2):
-    return VecNormalize(make_vec_env("Pendulum-v1", n_envs=n_envs), norm_obs=True, norm_reward=False)
-
-
 def _resume_and_compare(algo, path, vecnormalize_path, reference, n_workers, total):
     env = VecNormalize.load(str(vecnormalize_path), make_vec_env("Pendulum-v1", n_envs=2))
     resumed = algo.load(path, env=env, n_workers=n_workers)
     assert resumed.strategy.generation < reference.strategy.generation
     resumed.learn(total - resumed.num_timesteps, reset_num_timesteps=False)
-    assert resumed.strategy.generation == reference.strategy.generation
-    assert resumed.num_timesteps == reference.num_timesteps
-    np.testing.assert_array_equal(resumed.strategy.mean, reference.strategy.mean)
-    assert resumed.strategy.sigma == reference.strategy.sigma
-    np.testing.assert_array_equal(resumed.get_env().obs_rms.mean, reference.get_env().obs_rms.mean)
-    np.testing.assert_array_equal(resumed.get_env().obs_rms.var, reference.get_env().obs_rms.var)
+    assert_same_training(resumed, reference)
 
 
 @pytest.mark.parametrize(("algo", "n_workers"), [(CSAES, 1), (CMAES, 1), (SepCMAES, 2)])
 def test_checkpoint_inside_a_generation_resumes_exactly(algo, n_workers, tmp_path):
     """CheckpointCallback saves inside a generation (5 x 200 = 1000 steps each): load, continue == uninterrupted."""
     total = 3000
-    reference = algo("LinearPolicy", _normalized(), population_size=5, seed=4, n_workers=n_workers)
+    reference = algo("LinearPolicy", normalized_env(), population_size=5, seed=4, n_workers=n_workers)
     checkpoint = CheckpointCallback(save_freq=350, save_path=str(tmp_path), name_prefix="es", save_vecnormalize=True)
     reference.learn(total, callback=checkpoint)
     saved_at = sorted(int(p.name.split("_")[1]) for p in tmp_path.glob("es_*_steps.zip"))
@@ -142,9 +128,9 @@ class _Stop(BaseCallback):
 )
 def test_save_after_an_interrupted_generation_resumes_exactly(how, n_workers, tmp_path):
     total = 2400
-    reference = SepCMAES("LinearPolicy", _normalized(), population_size=4, seed=7, n_workers=n_workers)
+    reference = SepCMAES("LinearPolicy", normalized_env(), population_size=4, seed=7, n_workers=n_workers)
     reference.learn(total)
-    model = SepCMAES("LinearPolicy", _normalized(), population_size=4, seed=7, n_workers=n_workers)
+    model = SepCMAES("LinearPolicy", normalized_env(), population_size=4, seed=7, n_workers=n_workers)
     if how in ("interrupt", "sigterm"):  # SIGTERM: learn turns it into KeyboardInterrupt (before: the process died)
         assert signal.getsignal(signal.SIGTERM) is signal.SIG_DFL
         with pytest.raises(KeyboardInterrupt):
@@ -170,9 +156,9 @@ def test_ctrl_c_inside_the_update_finishes_it_then_stops(where, signum, tmp_path
     VecNormalize, so a benchmark run stopped there resumed to other evaluations). The update ends, then learn raises
     KeyboardInterrupt, and training resumes exactly."""
     total = 2400
-    reference = SepCMAES("LinearPolicy", _normalized(), population_size=4, seed=7)
+    reference = SepCMAES("LinearPolicy", normalized_env(), population_size=4, seed=7)
     reference.learn(total)
-    model = SepCMAES("LinearPolicy", _normalized(), population_size=4, seed=7)
+    model = SepCMAES("LinearPolicy", normalized_env(), population_size=4, seed=7)
 
     def interrupting(step):  # SIGINT at the end of the step's second call (in the second generation)
         calls = []
@@ -366,7 +352,7 @@ def test_checkpoint_of_a_restarting_strategy_resumes_exactly(tmp_path):
     """IPOP restarts (the population grows): a checkpoint inside a generation after a restart resumes exactly."""
     kwargs = dict(population_size=4, seed=1, restarts="ipop", restart_kwargs=dict(stagnation_generations=1))
     total = 4000
-    reference = CSAES("LinearPolicy", _normalized(), **kwargs)
+    reference = CSAES("LinearPolicy", normalized_env(), **kwargs)
     checkpoint = CheckpointCallback(save_freq=150, save_path=str(tmp_path), name_prefix="es", save_vecnormalize=True)
     reference.learn(total, callback=checkpoint)
     assert reference.strategy.restarts > 0 and reference.strategy.population_size > 4

@@ -7,6 +7,8 @@ import warnings
 import numpy as np
 import pytest
 
+from conftest import minimize, sphere
+
 from sb3_es.strategies import (
     MAX_CONDITION,
     STEP_SIZE_COLLAPSE_RATIO,
@@ -22,10 +24,6 @@ N = 10
 ROTATION = np.linalg.qr(np.random.default_rng(12345).standard_normal((N, N)))[0]
 
 
-def sphere(x):
-    return np.sum(x**2, axis=1)
-
-
 def ellipsoid(x):
     n = x.shape[1]
     return np.sum(10 ** (6 * np.arange(n) / (n - 1)) * x**2, axis=1)
@@ -37,18 +35,6 @@ def rotated_ellipsoid(x):
 
 def rosenbrock(x):
     return np.sum(100 * (x[:, 1:] - x[:, :-1] ** 2) ** 2 + (1 - x[:, :-1]) ** 2, axis=1)
-
-
-def minimize(strategy, f, budget, target=1e-8):
-    """Run ask/tell until f < target or ``budget`` evaluations; return (best f, evaluations)."""
-    evals, best = 0, math.inf
-    while evals < budget and best >= target:
-        x = strategy.ask()
-        fx = f(x)
-        strategy.tell(x, fx)
-        evals += len(fx)
-        best = min(best, float(fx.min()))
-    return best, evals
 
 
 # Budgets (function evaluations to f < 1e-8 at n = 10, default lambda = 10). Hansen & Ostermeier (2001,

@@ -18,6 +18,8 @@ import pytest
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.env_util import make_vec_env
 
+from conftest import PidRecorder, alive
+
 from sb3_es import CMAES, CSAES
 from sb3_es.common import lifecycle
 from sb3_es.common.workers import WorkerError
@@ -25,18 +27,11 @@ from sb3_es.common.workers import WorkerError
 LOOPBACK_IPS = {"127.0.0.1", "::1", "::ffff:127.0.0.1"}
 
 
-def _alive(pid):
-    try:
-        return psutil.Process(pid).status() != psutil.STATUS_ZOMBIE
-    except psutil.NoSuchProcess:
-        return False
-
-
 def _wait_gone(pids, seconds):
     deadline = time.monotonic() + seconds
-    while time.monotonic() < deadline and any(_alive(p) for p in pids):
+    while time.monotonic() < deadline and any(alive(p) for p in pids):
         time.sleep(0.1)
-    return [p for p in pids if _alive(p)]
+    return [p for p in pids if alive(p)]
 
 
 def _kill(pids):
@@ -81,7 +76,7 @@ if __name__ == "__main__":
     [
         ("none", signal.SIGKILL),
         ("none", signal.SIGTERM),
-        ("thread", signal.SIGKILL),
+        pytest.param("thread", signal.SIGKILL, marks=pytest.mark.slow),  # forkserver: "thread+fork" has it too
         ("thread+fork", signal.SIGKILL),
     ],
 )
@@ -101,7 +96,7 @@ def test_workers_exit_when_their_parent_is_killed(tmp_path, threads, sig):
         parent.wait(timeout=10)
         # a worker in the middle of its chunk must not finish it first (that can be minutes on a real task)
         assert _wait_gone(workers, 5) == [], "workers outlived their killed parent"
-        assert all(_alive(p) for p in others)
+        assert all(alive(p) for p in others)
     finally:
         parent.kill()
         parent.wait()
@@ -177,18 +172,10 @@ def test_deepcopy_and_pickle_of_a_model_while_its_workers_run():
 
 
 # ---------------------------------------------------------------------------------------------- argument checks (item 10)
-class _Pids(BaseCallback):
-    def _on_rollout_end(self):
-        self.pids = list(self.model._worker_pool.pids)
-
-    def _on_step(self):
-        return True
-
-
 def test_more_workers_than_candidates_are_clamped_with_a_warning():
     with pytest.warns(UserWarning, match=r"n_workers=8 is more than population_size=2: only 2 workers are started"):
         model = CSAES("LinearPolicy", "CartPole-v1", population_size=2, n_workers=8, seed=0)
-    recorder = _Pids()
+    recorder = PidRecorder()
     model.learn(200, callback=recorder)
     assert len(recorder.pids) == 2
 
@@ -196,7 +183,7 @@ def test_more_workers_than_candidates_are_clamped_with_a_warning():
 def test_restarts_that_can_grow_the_population_keep_every_worker(recwarn):
     model = CSAES("LinearPolicy", "CartPole-v1", population_size=2, n_workers=3, seed=0, restarts="ipop")
     assert not [w for w in recwarn if "more than population_size" in str(w.message)]
-    recorder = _Pids()
+    recorder = PidRecorder()
     model.learn(100, callback=recorder)
     assert len(recorder.pids) == 3
 
@@ -246,6 +233,7 @@ class _RaySockets(BaseCallback):
         return True
 
 
+@pytest.mark.slow
 @pytest.mark.ray
 def test_local_ray_listens_on_loopback_only_and_is_shut_down_after_learn(monkeypatch):
     ray = pytest.importorskip("ray")
@@ -285,6 +273,7 @@ def test_malformed_ray_address_is_refused():
         lifecycle.check_ray_address("no-port-here")
 
 
+@pytest.mark.slow
 @pytest.mark.ray
 @pytest.mark.timeout(240)
 def test_too_few_ray_cpus_adapt_and_busy_cpus_time_out(monkeypatch):
@@ -392,10 +381,11 @@ def two_node_ray_cluster(tmp_path):
                 popen.wait(timeout=30)
             except subprocess.TimeoutExpired:
                 popen.kill()
-        _kill([pid for pid, proc in seen.items() if _alive(pid) and proc.is_running()])
+        _kill([pid for pid, proc in seen.items() if alive(pid) and proc.is_running()])
         shutil.rmtree(temp_dir, ignore_errors=True)
 
 
+@pytest.mark.slow
 @pytest.mark.ray
 @pytest.mark.timeout(300)
 def test_two_node_cluster_survives_a_killed_actor_and_matches_in_process(two_node_ray_cluster, tmp_path):

@@ -10,45 +10,18 @@ import numpy as np
 import pytest
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.env_util import make_vec_env
-from stable_baselines3.common.vec_env import VecNormalize
+
+from conftest import PidRecorder, alive, assert_same_training, normalized_env
 
 from sb3_es import CMAES, CSAES, SepCMAES
 from sb3_es.common.workers import WorkerError
-
-
-def _normalized(env_id="Pendulum-v1", n_envs=3):
-    return VecNormalize(make_vec_env(env_id, n_envs=n_envs), norm_obs=True, norm_reward=False)
-
-
-def _alive(pid):
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    # a zombie still answers kill(0); read its state
-    with open(f"/proc/{pid}/stat") as f:
-        return f.read().split(") ")[1][0] != "Z"
-
-
-class PidRecorder(BaseCallback):
-    def __init__(self):
-        super().__init__()
-        self.pids = []
-
-    def _on_rollout_end(self):
-        pool = self.model._worker_pool
-        if pool is not None:
-            self.pids = list(pool.pids)
-
-    def _on_step(self):
-        return True
 
 
 @pytest.mark.parametrize("algo", [CSAES, SepCMAES, CMAES])
 def test_same_result_with_one_or_two_workers(algo):
     results = []
     for n_workers in (1, 2):
-        env = _normalized()
+        env = normalized_env(n_envs=3)
         model = algo("LinearPolicy", env, population_size=6, seed=11, n_workers=n_workers)
         model.learn(4000)
         results.append((model.strategy.mean, model.strategy.sigma, model.num_timesteps, env.obs_rms.mean.copy(),
@@ -63,7 +36,8 @@ def test_same_result_with_one_or_two_workers(algo):
 def test_clip_reward_same_fitness_with_one_or_two_workers():
     fitness = []
     for n_workers in (1, 2):
-        model = CSAES("LinearPolicy", _normalized(), population_size=6, seed=3, n_workers=n_workers, clip_reward=1.0)
+        model = CSAES("LinearPolicy", normalized_env(n_envs=3), population_size=6, seed=3, n_workers=n_workers,
+                      clip_reward=1.0)  # fmt: skip
         model.learn(1200)  # one generation of 200-step episodes
         fitness.append(model._last_fitness)
     np.testing.assert_array_equal(fitness[0], fitness[1])
@@ -77,7 +51,7 @@ def test_no_child_processes_remain_and_callbacks_see_every_step():
     assert len(recorder.pids) == 2
     assert recorder.n_calls >= model.num_timesteps / 2
     assert model._worker_pool is None and mp.active_children() == []
-    assert not any(_alive(pid) for pid in recorder.pids)
+    assert not any(alive(pid) for pid in recorder.pids)
 
 
 class _Crashing(gym.Wrapper):
@@ -182,10 +156,13 @@ def test_unrebuildable_env_asks_for_an_env_factory():
 def test_recorded_wrappers_are_rebuilt_in_workers():
     from gymnasium.wrappers import RescaleAction
 
-    env = make_vec_env("Pendulum-v1", n_envs=2, wrapper_class=RescaleAction, wrapper_kwargs=dict(min_action=-1, max_action=1))
-    model = SepCMAES("LinearPolicy", env, population_size=4, n_workers=2, seed=0)
-    model.learn(800)
-    assert model.num_timesteps >= 800
+    models = []
+    for n_workers in (1, 2):
+        env = make_vec_env("Pendulum-v1", n_envs=2, wrapper_class=RescaleAction,
+                           wrapper_kwargs=dict(min_action=-1, max_action=1))  # fmt: skip
+        models.append(SepCMAES("LinearPolicy", env, population_size=4, n_workers=n_workers, seed=0).learn(800))
+    # the workers' envs rescale the actions too (unscaled torques in [-1, 1] would give other returns, another mean)
+    assert_same_training(models[1], models[0])
 
 
 @pytest.mark.parametrize(
@@ -208,13 +185,14 @@ def test_ray_missing_gives_install_hint(monkeypatch):
         model.learn(100)
 
 
+@pytest.mark.slow
 @pytest.mark.ray
 def test_ray_backend_matches_in_process():
     ray = pytest.importorskip("ray")
     try:
         results = []
         for kwargs in ({}, dict(n_workers=2, worker_backend="ray")):
-            env = _normalized("CartPole-v1", n_envs=2)
+            env = normalized_env("CartPole-v1", n_envs=2)
             model = CMAES("LinearPolicy", env, population_size=6, seed=5, **kwargs)
             model.learn(3000)
             results.append((model.strategy.mean, model.num_timesteps, env.obs_rms.mean.copy()))

@@ -70,7 +70,8 @@ def test_train_writes_what_the_zoo_writes(trained, algo):
     assert model.sigma0 == 0.2 and model.strategy.generation > 0
 
 
-@pytest.mark.parametrize("algo", ALGOS)
+#: enjoy runs the same code for every ES: the first in the default run, the others with the slow tests
+@pytest.mark.parametrize("algo", [ALGOS[0], *(pytest.param(algo, marks=pytest.mark.slow) for algo in ALGOS[1:])])
 def test_enjoy_loads_and_plays(trained, algo):
     out = run(["-m", "rl_zoo3.enjoy", "--algo", algo, "--env", "CartPole-v1", "-f", "logs", "-n", "1200", "--no-render"],
               cwd=trained).stdout  # fmt: skip
@@ -90,6 +91,7 @@ def test_continue_training_resumes_the_strategy(trained):
     assert after.best_fitness >= before.best_fitness
 
 
+@pytest.mark.slow
 def test_plots_over_our_logs(trained):
     run(["-m", "rl_zoo3.plots.all_plots", "-a", *ALGOS, "-e", "CartPole-v1", "-f", "logs/", "-o", "all", "--no-display"],
         cwd=trained)  # fmt: skip
@@ -97,6 +99,7 @@ def test_plots_over_our_logs(trained):
     run(["-m", "rl_zoo3.plots.plot_train", "-a", "csa_es", "-e", "CartPole-v1", "-f", "logs/"], cwd=trained)
 
 
+@pytest.mark.slow
 def test_zoo_benchmark_without_hub(trained):
     (trained / "bench").mkdir(exist_ok=True)
     run(["-m", "rl_zoo3.benchmark", "--no-hub", "--log-dir", "logs", "--benchmark-dir", "bench", "-n", "1200"],
@@ -122,6 +125,7 @@ runpy.run_module(sys.argv[0], run_name="__main__", alter_sys=True)
 """
 
 
+@pytest.mark.slow
 def test_push_to_hub_and_load_from_hub(trained, tmp_path):
     """The files push_to_hub would upload (no network: the Hub API is stubbed), its model card, and the way back."""
     shutil.copytree(trained / "logs" / "csa_es" / "CartPole-v1_1", tmp_path / "logs" / "csa_es" / "CartPole-v1_1")
@@ -169,6 +173,7 @@ def test_model_card_for_our_algos_only(monkeypatch):
     assert zoo.sb3_es_model_card(upstream)(*ppo) == upstream(*ppo)  # other algorithms keep upstream's card
 
 
+@pytest.mark.slow
 def test_record_training_and_record_video(tmp_path):
     """record_training runs record_video for the final model and every checkpoint, then joins the videos with ffmpeg."""
     bin_dir = tmp_path / "bin"
@@ -189,6 +194,7 @@ def test_record_training_and_record_video(tmp_path):
     assert (videos / "training.mp4").stat().st_size > 1000
 
 
+@pytest.mark.slow
 def test_track_with_wandb_offline(tmp_path):
     """--track: W&B (offline, nothing leaves the machine) receives our TensorBoard scalars."""
     pytest.importorskip("wandb")
@@ -199,6 +205,7 @@ def test_track_with_wandb_offline(tmp_path):
     assert b"train/sigma" in data and b"rollout/ep_rew_mean" in data and b"csa_es" in data
 
 
+@pytest.mark.slow
 def test_optimize_samples_sigma0_and_population_size(tmp_path):
     out = run(["-m", "rl_zoo3.train", "--algo", "sep_cma_es", "--env", "CartPole-v1", "-n", "3000", "-optimize",
                "--n-trials", "3", "--sampler", "random", "--pruner", "none", "--n-evaluations", "2", "--seed", "5"],
@@ -211,6 +218,7 @@ def test_optimize_samples_sigma0_and_population_size(tmp_path):
     assert len({p["sigma0"] for p in params}) == 3
 
 
+@pytest.mark.slow
 def test_restarts_from_the_command_line(tmp_path):
     """-params restarts:"'ipop'" restart_kwargs:"dict(...)" reaches the algorithm; the saved model has restarted."""
     run(["-m", "rl_zoo3.train", "--algo", "csa_es", "--env", "Pendulum-v1", "-n", "6000", "--vec-env", "dummy", "--seed", "1",
@@ -221,11 +229,13 @@ def test_restarts_from_the_command_line(tmp_path):
     assert model.strategy.restarts >= 1 and model.strategy.population_size == 4 * 2**model.strategy.restarts
 
 
+@pytest.mark.slow
 def test_explicit_registration_entry_point(tmp_path):
     run(["-m", "sb3_es.train", "--algo", "cma_es", "--env", "CartPole-v1", "-n", "500"], cwd=tmp_path)
     assert (tmp_path / "logs" / "cma_es" / "CartPole-v1_1" / "CartPole-v1.zip").is_file()
 
 
+@pytest.mark.slow
 def test_conf_flag_still_overrides(tmp_path):
     conf = tmp_path / "mine.yml"
     conf.write_text("CartPole-v1:\n  n_timesteps: 400\n  policy: 'LinearPolicy'\n  sigma0: 0.7\n  population_size: 6\n")
@@ -235,6 +245,7 @@ def test_conf_flag_still_overrides(tmp_path):
     assert model.sigma0 == 0.7 and model.strategy.population_size == 6
 
 
+@pytest.mark.slow
 def test_atari_ram_is_not_wrapped_for_pixels(tmp_path):
     pytest.importorskip("ale_py")
     # --env-kwargs replaces the YAML's env_kwargs as a whole (rl-zoo3 behaviour), so repeat the RAM settings
@@ -246,6 +257,7 @@ def test_atari_ram_is_not_wrapped_for_pixels(tmp_path):
     assert model.policy.n_params == 128 * 6
 
 
+@pytest.mark.slow
 @pytest.mark.skipif(ZOO_VERSION < (2, 8), reason="rl-zoo3 reads a YAML's default: entry from 2.8 on (older: 'not found')")
 def test_default_entry_trains_any_env(tmp_path):
     """An env without an entry of its own trains with the YAML's ``default:`` (rl-zoo3 stopped before)."""
@@ -259,6 +271,7 @@ def test_default_entry_trains_any_env(tmp_path):
     assert (run_dir / "MountainCarContinuous-v0" / "vecnormalize.pkl").is_file()
 
 
+@pytest.mark.slow
 def test_eval_env_gets_the_yaml_env_kwargs(tmp_path):
     """The plain Atari command: eval env, ``args.yml`` and so ``enjoy`` use the YAML's ``obs_type: ram``."""
     pytest.importorskip("ale_py")
@@ -469,6 +482,7 @@ def test_ram_wrapper_is_rebuilt_for_workers_and_evaluation():
     venv.close()
 
 
+@pytest.mark.slow
 def test_wheel_ships_the_hook_and_the_yaml(tmp_path):
     import zipfile
 
@@ -505,12 +519,14 @@ def test_baseline_configs_are_accepted(name):
             assert isinstance(eval(params["policy_kwargs"]), dict)
 
 
+@pytest.mark.slow
 def test_ars_baseline_runs_through_the_zoo(tmp_path):
     conf = HYPERPARAMS / "baselines" / "ars_v2.yml"
     run(["-m", "rl_zoo3.train", "--algo", "ars", "--env", "CartPole-v1", "-n", "2000", "-conf", str(conf)], cwd=tmp_path)
     assert (tmp_path / "logs" / "ars" / "CartPole-v1_1" / "CartPole-v1" / "vecnormalize.pkl").is_file()
 
 
+@pytest.mark.slow
 def test_workers_from_the_zoo_command_line(tmp_path):
     run(["-m", "rl_zoo3.train", "--algo", "csa_es", "--env", "CartPole-v1", "-n", "1000", "-params", "n_workers:2"],
         cwd=tmp_path)  # fmt: skip
