@@ -15,7 +15,7 @@ import warnings
 
 import numpy as np
 import pytest
-from threadpoolctl import threadpool_info
+from threadpoolctl import threadpool_info, threadpool_limits
 
 from conftest import assert_same_training, sphere
 
@@ -289,11 +289,13 @@ def test_a_restart_joins_the_finished_runs_decomposition_before_building_the_nex
 
 
 def test_the_executor_changes_where_decompositions_run_not_the_schedule(background):
-    # the default executor decomposes at once in the caller; the thread executor meanwhile: same generations,
-    # same samples (at this n BLAS gives the same bits with one thread and with the default count)
+    # the default executor decomposes at once in the caller; the thread executor meanwhile: same generations, and
+    # the same samples given the same BLAS thread count (the thread executor runs BLAS with one thread while a
+    # decomposition is pending; other thread counts change the last bits, which grow over generations)
     synchronous = CMAStrategy(N, 0.5, population_size=LAMBDA, seed=4)
     assert synchronous.decomposition_executor is cma_module.SYNCHRONOUS
-    asks_s, changes_s = trajectory(synchronous, 4 * synchronous.eigen_interval)
+    with threadpool_limits(limits=1, user_api="blas"):
+        asks_s, changes_s = trajectory(synchronous, 4 * synchronous.eigen_interval)
     assert synchronous.decomposition_pending and not eigh_threads()  # pending (done), no thread started
     threaded = CMAStrategy(N, 0.5, population_size=LAMBDA, seed=4, decomposition_executor=THREADS)
     asks_t, changes_t = trajectory(threaded, 4 * threaded.eigen_interval)
