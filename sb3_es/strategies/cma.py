@@ -61,7 +61,7 @@ def _eigh(work: NDArray[np.float64], large: bool) -> tuple[NDArray[np.float64], 
 
 
 class PendingDecomposition:
-    """The eigendecomposition of a snapshot of C, from its start until its adoption I generations later.
+    """The eigendecomposition of a snapshot of C, from its start until its adoption (``eigen_interval`` generations later).
 
     This one is computed when it starts (:meth:`compute`); an executor may compute it elsewhere and override
     :meth:`join` (wait for it) and :meth:`release` (give back what it holds).
