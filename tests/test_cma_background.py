@@ -118,7 +118,7 @@ def test_save_load_while_pending_resumes_exactly(background, slow_thread, how):
     assert reference.decomposition_pending and eigh_threads()
     if how == "state":
         state = reference.get_state()
-        assert "_pending_eigenvalues" in state and "_pending" not in state
+        assert state["pending_eigenvalues"].shape == (N,) and "_pending" not in state
         resumed = CMAStrategy(N, 1.0, population_size=LAMBDA, seed=99, decomposition_executor=THREADS)
         resumed.set_state(state)
     else:

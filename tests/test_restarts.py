@@ -228,16 +228,16 @@ def test_step_size_collapse_on_pure_noise_restarts(regime):
     assert early.runs[0]["stop"] == "step_size_collapse" and early.runs[0]["generations"] == warned
     off, frozen = run(min_step_size_ratio=0.0)  # as before: sigma alone falls below 1e-12 sigma0 after the steps vanished
     assert off.runs[0]["stop"] == "sigma_collapse" and off.runs[0]["generations"] > tolx and frozen > 0
-    # the counter of finished runs is saved; a state from before the counter and the option existed loads with 0
+    # the counter of finished runs is saved; a state of a layout without it is refused
     state = es.get_state()
     restored = RestartStrategy(SepCMAStrategy, 3, 0.1, population_size=6, regime=regime)
     restored.set_state(state)
     count = es.n_collapsed_generations
     assert restored.n_collapsed_generations == count == pickle.loads(pickle.dumps(es)).n_collapsed_generations
-    older = {k: v for k, v in state.items() if k not in ("_finished_collapsed", "inner.n_collapsed_generations")}
-    older["options"] = {k: v for k, v in state["options"].items() if k != "min_step_size_ratio"}
-    restored.set_state(older)
-    assert restored.n_collapsed_generations == 0 and restored.options["min_step_size_ratio"] == 1e-12
+    older = {k: v for k, v in state.items() if k != "finished_collapsed"}
+    with pytest.raises(ValueError, match=r"RestartStrategy state does not match its layout: missing keys \[.finished_coll"):
+        restored.set_state(older)
+    assert restored.n_collapsed_generations == count  # refused before anything changed
 
 
 def test_median_stagnation_test_keeps_a_noisy_improving_run_and_ends_a_flat_one():
@@ -462,38 +462,6 @@ def test_exact_resume_after_save_load_across_restarts(algo, regime, tmp_path):
     assert resumed.strategy.runs == reference.strategy.runs
     assert_same_training(resumed, reference)
     np.testing.assert_array_equal(resumed.best_candidate, reference.best_candidate)
-
-
-def test_a_model_saved_before_the_stagnation_history_existed_loads_and_resumes(tmp_path, monkeypatch):
-    """Files written by the version before ``stagnation_test`` lack the wrapper's ``_stagnation_history``."""
-    from stable_baselines3.common.env_util import make_vec_env
-
-    from sb3_es import CSAES
-    from sb3_es.strategies import RestartStrategy
-
-    kwargs = dict(population_size=4, seed=2, restarts="ipop", restart_kwargs=QUICK)
-    reference = CSAES("LinearPolicy", "Pendulum-v1", **kwargs)
-    reference.learn(2000)
-    reference.save(tmp_path / "model")
-    reference.learn(2000, reset_num_timesteps=False)
-
-    get_state = RestartStrategy.get_state
-
-    def old_get_state(self):  # the state without what this version added
-        state = {k: v for k, v in get_state(self).items() if k != "_stagnation_history"}
-        state["options"] = {k: v for k, v in state["options"].items() if k not in ("target_fitness", "stagnation_test")}
-        return state
-
-    monkeypatch.setattr(RestartStrategy, "get_state", old_get_state)
-    old = CSAES("LinearPolicy", "Pendulum-v1", **kwargs)
-    old.learn(2000)
-    old.save(tmp_path / "old")
-    monkeypatch.setattr(RestartStrategy, "get_state", get_state)
-    loaded = CSAES.load(tmp_path / "old", env=make_vec_env("Pendulum-v1", n_envs=1))
-    assert loaded.strategy.restarts >= 1
-    loaded.learn(2000, reset_num_timesteps=False)
-    np.testing.assert_array_equal(loaded.strategy.mean, reference.strategy.mean)
-    assert loaded.strategy.runs == reference.strategy.runs
 
 
 def test_restarts_on_two_workers_match_in_process():

@@ -273,7 +273,7 @@ def test_model_with_an_env_factory_loads_where_the_factory_is_missing(tmp_path, 
                   ray_address="127.0.0.1:1")  # fmt: skip
     model.learn(100)
     model.save(tmp_path / "new")
-    model.save(tmp_path / "legacy", include=["env_factory", "ray_address", "n_workers"])  # as older sb3-es wrote it
+    model.save(tmp_path / "legacy", include=["env_factory", "ray_address", "n_workers"])  # SB3's include=
     sys.path.remove(str(tmp_path / "mod"))
     del sys.modules[name]
     importlib.invalidate_caches()
@@ -288,7 +288,7 @@ def test_model_with_an_env_factory_loads_where_the_factory_is_missing(tmp_path, 
     assert legacy.env_factory is None and legacy.n_workers == 1
     np.testing.assert_array_equal(legacy.strategy.mean, model.strategy.mean)
     factory = lambda: __import__("gymnasium").make("CartPole-v1")  # noqa: E731
-    for name in ("new", "legacy"):  # given to load, they replace what an older file stored (never unpickled)
+    for name in ("new", "legacy"):  # given to load, they replace what the file stored (never unpickled)
         again = CSAES.load(tmp_path / name, n_workers=2, env_factory=factory)
         assert again.n_workers == 2 and again.env_factory is factory
     (tmp_path / "junk.zip").write_bytes(b"not a zip")
@@ -319,8 +319,10 @@ def test_strategy_state_format_is_checked(tmp_path):
         "missing": (lambda meta, arrays: arrays.pop("C"), r"missing.*'C'"),
         "missing_meta": (lambda meta, arrays: meta["strategy"].pop("n_resets"), r"missing.*'n_resets'"),
         "unknown": (lambda meta, arrays: arrays.update(bogus=np.zeros(2)), r"unknown.*'bogus'"),
-        "no_version": (lambda meta, arrays: meta.pop("format_version"), r"format version None.*supported: 1"),
-        "future": (lambda meta, arrays: meta.update(format_version=99), r"format version 99.*supported: 1"),
+        "no_version": (lambda meta, arrays: meta.pop("format_version"), r"format version None.*supported: 2"),
+        "future": (lambda meta, arrays: meta.update(format_version=99), r"format version 99.*supported: 2"),
+        "development": (lambda meta, arrays: meta.update(format_version=1), r"format version 1.*supported: 2.*development"),
+        "layout": (lambda meta, arrays: meta["strategy"].update(state_version=0), r"state_version 0.*reads 1"),
         "no_rng": (lambda meta, arrays: meta["extra"].pop("episode_rng"), r"missing.*'episode_rng'"),
     }
     for name, (edit, match) in cases.items():
@@ -329,22 +331,20 @@ def test_strategy_state_format_is_checked(tmp_path):
             CMAES.load(tmp_path / f"{name}.zip")
 
 
-@pytest.mark.skipif(int(np.__version__.split(".")[0]) < 2, reason="the fixtures were pickled under numpy 2, which numpy 1.x "
+@pytest.mark.skipif(int(np.__version__.split(".")[0]) < 2, reason="the fixture was pickled under numpy 2, which numpy 1.x "
                     "cannot unpickle (no numpy._core.numeric); CI's oldest-versions env has numpy 1.x")
-@pytest.mark.parametrize("version", [0, 1])
-def test_committed_fixtures_still_load(version):
-    """tests/data/csaes_cartpole_format{0,1}.zip: CSAES, CartPole-v1, population 4, seed 0, learn(300), written by
-    sb3-es before the format had a version (0) and with format 1; the .expected.npz holds what the saving model had."""
+def test_committed_fixture_still_loads():
+    """tests/data/csaes_cartpole_format2.zip (made by tests/data/make_fixtures.py): a file of format 2 loads and
+    continues as the saving model would have; the .expected.npz holds what the saving model had."""
     with warnings.catch_warnings():
-        warnings.simplefilter("error", UserWarning)  # the old file stores default runtime settings: nothing to warn about
-        model = CSAES.load(DATA / f"csaes_cartpole_format{version}.zip")
-    with np.load(DATA / f"csaes_cartpole_format{version}.expected.npz") as expected:
+        warnings.simplefilter("error", UserWarning)
+        model = CSAES.load(DATA / "csaes_cartpole_format2.zip")
+    with np.load(DATA / "csaes_cartpole_format2.expected.npz") as expected:
         assert model.strategy.generation == expected["generation"] == 3
         assert model.num_timesteps == expected["num_timesteps"]
         assert model.strategy.sigma == expected["sigma"]
         np.testing.assert_array_equal(model.strategy.mean, expected["mean"])
         np.testing.assert_array_equal(model.strategy.ask(), expected["next_ask"])
-    assert model.strategy.n_collapsed_generations == 0  # a counter these files were written without
     np.testing.assert_array_equal(model.policy.get_flat_parameters(), model.strategy.mean.astype(np.float32))
 
 

@@ -14,6 +14,7 @@ from sb3_es.strategies import (
     STEP_SIZE_COLLAPSE_RATIO,
     CMAStrategy,
     CSAStrategy,
+    RestartStrategy,
     SepCMAStrategy,
     default_population_size,
     paper_population_size,
@@ -344,11 +345,11 @@ def test_flat_generation_leaves_the_distribution_and_warns_once(cls):
     after = es.get_state()
     assert es.generation == 3 and es.n_flat_generations == 2
     for key, value in before.items():
-        if key not in ("_generation", "n_flat_generations", "rng_state"):
+        if key not in ("generation", "n_flat_generations", "rng_state"):
             np.testing.assert_array_equal(after[key], value, err_msg=key)
     x = es.ask()
     es.tell(x, sphere(x))  # a non-flat generation updates again
-    assert not np.array_equal(es.mean, before["_mean"]) and es.n_flat_generations == 2
+    assert not np.array_equal(es.mean, before["mean"]) and es.n_flat_generations == 2
 
 
 @pytest.mark.parametrize("cls", ALL)
@@ -418,7 +419,7 @@ def test_step_size_collapse_is_counted_on_flat_generations_too(cls):
 
 
 @pytest.mark.parametrize("cls", ALL)
-def test_collapsed_generation_count_is_saved_and_a_state_without_it_loads(cls):
+def test_collapsed_generation_count_is_saved_and_a_state_without_it_is_refused(cls):
     es = cls(4, 0.5, population_size=6, seed=0)
     es.n_collapsed_generations = 5
     state = es.get_state()
@@ -426,8 +427,31 @@ def test_collapsed_generation_count_is_saved_and_a_state_without_it_loads(cls):
     restored = cls(4, 0.5, population_size=6)
     restored.set_state(state)
     assert restored.n_collapsed_generations == 5 == pickle.loads(pickle.dumps(es)).n_collapsed_generations
-    older = {k: v for k, v in state.items() if k != "n_collapsed_generations"}  # saved before the counter existed
+    older = {k: v for k, v in state.items() if k != "n_collapsed_generations"}  # a layout without the counter
     used = cls(4, 0.5, population_size=6)
     used.n_collapsed_generations = 7
-    used.set_state(older)
-    assert used.n_collapsed_generations == 0
+    with pytest.raises(ValueError, match=r"missing keys \['n_collapsed_generations'\], unknown keys \[\]"):
+        used.set_state(older)
+    assert used.n_collapsed_generations == 7  # refused before anything changed
+
+
+@pytest.mark.parametrize("make", [lambda: CSAStrategy(5, 0.5, seed=0), lambda: SepCMAStrategy(5, 0.5, seed=0),
+                                  lambda: CMAStrategy(5, 0.5, seed=0),
+                                  lambda: RestartStrategy(CMAStrategy, 3, 0.5, seed=0, regime="bipop")])  # fmt: skip
+def test_state_layout_is_explicit_and_complete(make):
+    """Every attribute is in the class's ``state_fields`` or ``transient_attributes`` (a new attribute must be
+    given a key, or it would be lost on save); the state has exactly the layout's keys; it round-trips."""
+    es = make()
+    for _ in range(60):  # BIPOP on n = 3 restarts within these generations
+        x = es.ask()
+        es.tell(x, sphere(x))
+    cls = type(es)
+    assert set(vars(es)) - set(cls.transient_attributes) == set(cls.state_fields.values())
+    state = es.get_state()
+    own = {k for k in state if not k.startswith("inner.")} - {"inner_strategy"}
+    assert own == {*cls.state_fields, *getattr(cls, "computed_state_keys", ()), "strategy", "state_version", "rng_state"}
+    restored = make()
+    restored.set_state(state)
+    np.testing.assert_array_equal(restored.ask(), es.ask())
+    with pytest.raises(ValueError, match=r"unknown keys \['bogus'\]"):
+        restored.set_state({**state, "bogus": 1})

@@ -34,29 +34,13 @@ from sb3_es.common.hyperparameters import RUNTIME_SETTINGS, check_hyperparameter
 
 #: name of the zip member holding the strategy state next to SB3's own files
 STRATEGY_STATE_FILE = "es_state.npz"
-#: version of the ``es_state.npz`` layout written by this code
-FORMAT_VERSION = 1
-#: layouts this code reads: 0 is the unversioned layout of sb3-es before versioning (same keys as 1)
-SUPPORTED_FORMATS = (0, 1)
+#: version of the ``es_state.npz`` layout written by this code. 2: the strategies' explicit, versioned state
+#: layouts (:mod:`sb3_es.strategies.state`); the files of the development versions before it (0, 1: the
+#: strategies' attribute names) are refused: no released sb3-es wrote them
+FORMAT_VERSION = 2
+SUPPORTED_FORMATS = (2,)
 #: JSON entries every state needs besides the strategy's own keys
 REQUIRED_EXTRA = ("episode_rng",)
-#: keys a state may have or lack (a file without them loads with the fresh strategy's value): counters added after
-#: format 0, the restart wrapper's stagnation history (added with ``stagnation_test``), and a full CMA-ES's pending
-#: background decomposition (present only while one is running), also inside a restart wrapper ("inner.")
-_PENDING = ("_pending_eigenvalues", "_pending_vectors")
-OPTIONAL_STATE_KEYS = frozenset(
-    {
-        "n_flat_generations",
-        "_finished_flat",
-        "inner.n_flat_generations",
-        "n_collapsed_generations",
-        "_finished_collapsed",
-        "inner.n_collapsed_generations",
-        "_stagnation_history",
-        *_PENDING,
-        *(f"inner.{k}" for k in _PENDING),
-    }
-)
 
 SelfModel = TypeVar("SelfModel", bound="ESFileMixin")
 
@@ -181,12 +165,12 @@ class ArchiveInfo:
             if "__meta__" not in data.files:
                 raise ValueError(f"{STRATEGY_STATE_FILE} has no __meta__ entry: not a strategy state written by sb3-es")
             meta = json.loads(str(data["__meta__"]))
-            version = meta.pop("format_version", 0 if "algorithm" not in meta else None)
+            version = meta.pop("format_version", None)
             if version not in SUPPORTED_FORMATS:
                 raise ValueError(
                     f"{STRATEGY_STATE_FILE} has format version {version!r}; supported: "
-                    f"{', '.join(map(str, SUPPORTED_FORMATS[1:]))} (and the unversioned files of earlier sb3-es). "
-                    "It was written by another version of sb3-es."
+                    f"{', '.join(map(str, SUPPORTED_FORMATS))}. It was written by another version of sb3-es "
+                    "(versions 0 and 1: development versions before the strategies' state layouts were fixed)."
                 )
             state: dict[str, Any] = meta.pop("strategy")
             for key in data.files:
@@ -203,8 +187,8 @@ def check_state_keys(state: dict[str, Any], meta: dict[str, Any], expected: set[
     :param expected: keys of the freshly built strategy's ``get_state()``
     """
     extra = meta.get("extra", {})
-    missing = sorted(expected - set(state) - OPTIONAL_STATE_KEYS) + [k for k in REQUIRED_EXTRA if k not in extra]
-    unknown = sorted(set(state) - expected - OPTIONAL_STATE_KEYS)
+    missing = sorted(expected - set(state)) + [k for k in REQUIRED_EXTRA if k not in extra]
+    unknown = sorted(set(state) - expected)
     if missing or unknown:
         raise ValueError(
             f"{STRATEGY_STATE_FILE} does not match the strategy: missing keys {missing}, unknown keys {unknown}. "
@@ -236,12 +220,13 @@ def check_model_file(
     if saved_by is not None and saved_by != algorithm:
         raise ValueError(f"{path!r} was saved by {saved_by}, not {algorithm}: load it with {saved_by}.load()")
     check_hyperparameters(**kwargs)
-    # an older file may store runtime settings: never unpickle them (a factory's module may be missing)
+    # a file saved with save(include=[...]) may store runtime settings: never unpickle them (a factory's module may be
+    # missing)
     stored = [k for k in RUNTIME_SETTINGS if k in info.data]
     lost = [k for k in stored if k not in kwargs and info.data[k] != RUNTIME_SETTINGS[k]]  # JSON null/1/"process"
     if lost:
         warnings.warn(
-            f"{path!r} stores the runtime settings {lost} (written by an older sb3-es): they are not restored "
+            f"{path!r} stores the runtime settings {lost} (saved with save(include=...)): they are not restored "
             "(defaults used); pass them to load() to use them",
             UserWarning,
             stacklevel=3,
@@ -348,7 +333,7 @@ class ESFileMixin:
         ``sigma0`` and ``population_size`` given here must agree with the saved strategy (its state was built
         for them; rl-zoo3's ``-i`` passes the YAML values): otherwise a ValueError names the parameter.
         Runtime settings (``n_workers``, ``worker_backend``, ``env_factory``, ``ray_address``) are not in the
-        file: pass them here to use them (a file of an older sb3-es that has them loads with a warning).
+        file: pass them here to use them (a file saved with them, by ``save(include=...)``, loads with a warning).
 
         :param path: path (".zip" tried when missing) or file object
         :param env: new environment (must have the saved spaces)

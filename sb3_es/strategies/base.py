@@ -20,12 +20,13 @@ import numbers
 import sys
 import warnings
 from types import FrameType
-from typing import Any
+from typing import Any, ClassVar
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from sb3_es.strategies import memory
+from sb3_es.strategies.state import apply_state, check_state, collect_state, generator_from_state
 
 #: condition number of C above which the strategy is reset (issue "Core", degeneracy guard)
 MAX_CONDITION = 1e14
@@ -84,19 +85,6 @@ def resolve_population_size(population_size: int | str | None, n: int) -> int:
     return int(population_size)
 
 
-def pop_strategy_name(state: dict[str, Any], expected: str) -> dict[str, Any]:
-    """A copy of ``state`` without its "strategy" entry, which must name ``expected`` (ValueError otherwise).
-
-    :param state: a strategy's ``get_state()`` (left unchanged)
-    :param expected: class name of the strategy that loads it
-    """
-    state = dict(state)
-    name = state.pop("strategy", None)
-    if name != expected:
-        raise ValueError(f"state is of strategy {name!r}, cannot load it into {expected}")
-    return state
-
-
 def _constructor_stacklevel(obj: object) -> int:
     """``warnings.warn``'s stacklevel, seen from ``EvolutionStrategy.__init__``, of the line that constructed ``obj``
     (past the ``__init__`` frames of its subclasses)."""
@@ -123,6 +111,20 @@ class EvolutionStrategy:
 
     #: what to do when the memory check fails (appended to its message)
     memory_advice: str = "use a smaller population_size (the candidates take population_size x n float64)"
+    #: version of the layout of :meth:`get_state` (:mod:`sb3_es.strategies.state`)
+    state_version: ClassVar[int] = 1
+    #: the state's keys -> attributes; the constants derived from n and lambda are kept too, so that a state
+    #: restores bit for bit whatever the code computing them
+    state_fields: ClassVar[dict[str, str]] = {
+        "n": "n", "sigma0": "sigma0", "population_size": "population_size", "mu": "mu", "weights": "weights",
+        "mu_eff": "mu_eff", "c_m": "c_m", "c_sigma": "c_sigma", "d_sigma": "d_sigma", "chi_n": "chi_n", "mean": "_mean",
+        "sigma": "_sigma", "p_sigma": "p_sigma", "generation": "_generation", "n_resets": "n_resets",
+        "n_flat_generations": "n_flat_generations", "n_collapsed_generations": "n_collapsed_generations",
+    }  # fmt: skip
+    #: keys of the state that hold no attribute (computed by :meth:`get_state`)
+    computed_state_keys: ClassVar[tuple[str, ...]] = ()
+    #: attributes that are no state (kept out of :meth:`get_state`)
+    transient_attributes: ClassVar[tuple[str, ...]] = ("_rng",)
 
     n: int
     sigma0: float
@@ -356,27 +358,21 @@ class EvolutionStrategy:
     def get_state(self) -> dict[str, Any]:
         """Everything needed to continue exactly where this strategy is, RNG included.
 
-        The values are numpy arrays, numbers and the bit generator's state dict (deep copies).
+        The keys are those of :attr:`state_fields` and :data:`~sb3_es.strategies.state.HEADER_KEYS`
+        (:mod:`sb3_es.strategies.state`); the values are numpy arrays, numbers, lists and dicts (deep copies).
         """
-        state = {k: copy.deepcopy(v) for k, v in self.__dict__.items() if k != "_rng"}
-        state["rng_state"] = copy.deepcopy(self._rng.bit_generator.state)
-        state["strategy"] = type(self).__name__
-        return state
+        return collect_state(self, self.state_fields, self.state_version, self._rng)
 
     def set_state(self, state: dict[str, Any]) -> None:
-        """Restore a state produced by ``get_state`` of the same strategy class and dimension.
+        """Restore a state produced by ``get_state`` of the same strategy class, layout version and dimension.
 
         :param state: the dict returned by ``get_state``
         """
-        state = pop_strategy_name(state, type(self).__name__)
-        if "n" in self.__dict__ and state.get("n") != self.n:
-            raise ValueError(f"state has n={state.get('n')}, this strategy has n={self.n}")
-        rng_state = state.pop("rng_state")
-        state.setdefault("n_collapsed_generations", 0)  # a state saved before the counter existed
-        bit_generator = getattr(np.random, rng_state["bit_generator"])()
-        bit_generator.state = rng_state
-        self.__dict__.update(copy.deepcopy(state))
-        self._rng = np.random.Generator(bit_generator)
+        state = check_state(state, type(self).__name__, self.state_version, self.state_fields, self.computed_state_keys)
+        if "n" in self.__dict__ and state["n"] != self.n:
+            raise ValueError(f"state has n={state['n']}, this strategy has n={self.n}")
+        apply_state(self, self.state_fields, state)
+        self._rng = generator_from_state(state["rng_state"])
 
     def __getstate__(self) -> dict[str, Any]:
         return self.get_state()
@@ -455,6 +451,10 @@ class CovarianceAdaptation(EvolutionStrategy):
 
     Subclasses say how ``C`` is stored (diagonal or full) through ``_update_covariance``.
     """
+
+    state_fields: ClassVar[dict[str, str]] = {
+        **EvolutionStrategy.state_fields, "c_c": "c_c", "c_1": "c_1", "c_mu": "c_mu", "p_c": "p_c",
+    }  # fmt: skip
 
     c_c: float
     c_1: float

@@ -30,7 +30,7 @@ the estimate with the available memory before C and B exist (:mod:`sb3_es.strate
 from __future__ import annotations
 
 import math
-from typing import Any
+from typing import Any, ClassVar
 
 import numpy as np
 import scipy.linalg
@@ -148,6 +148,17 @@ class CMAStrategy(CovarianceAdaptation):
         kept by pickling); None: :data:`SYNCHRONOUS`
     """
 
+    #: besides the matrices and the schedule, a pending decomposition's result is part of the state:
+    #: ``pending_eigenvalues`` has shape (0,) when none is pending, is all NaN when the pending one failed
+    #: (C was broken), and ``pending_vectors`` is then (0, 0)
+    state_fields: ClassVar[dict[str, str]] = {
+        **CovarianceAdaptation.state_fields, "C": "C", "B": "B", "D": "D", "eigen_interval": "eigen_interval",
+        "background_decomposition": "_background", "eigen_generation": "_eigen_generation", "broken": "_broken",
+        "eigen_condition": "_eigen_condition",
+    }  # fmt: skip
+    computed_state_keys: ClassVar[tuple[str, ...]] = ("pending_eigenvalues", "pending_vectors")
+    transient_attributes: ClassVar[tuple[str, ...]] = ("_rng", "_pending", "decomposition_executor")
+
     C: NDArray[np.float64]
     B: NDArray[np.float64]
     D: NDArray[np.float64]
@@ -253,18 +264,14 @@ class CMAStrategy(CovarianceAdaptation):
         pending = self._pending
         if pending is not None:
             pending.join()
-        # a thread handle and the executor are no state
-        keys = ("_pending", "decomposition_executor")
-        transient: dict[str, Any] = {k: self.__dict__.pop(k) for k in keys if k in self.__dict__}
-        try:
-            state = super().get_state()
-        finally:
-            self.__dict__.update(transient)
-        if pending is not None:
-            eigenvalues, vectors = pending.eigenvalues, pending.vectors
-            failed = eigenvalues is None or vectors is None
-            state["_pending_eigenvalues"] = np.full(self.n, np.nan) if eigenvalues is None or failed else eigenvalues.copy()
-            state["_pending_vectors"] = np.zeros((0, 0)) if vectors is None or failed else vectors.copy()
+        state = super().get_state()
+        eigenvalues, vectors = (None, None) if pending is None else (pending.eigenvalues, pending.vectors)
+        if pending is None:
+            state["pending_eigenvalues"], state["pending_vectors"] = np.zeros(0), np.zeros((0, 0))
+        elif eigenvalues is None or vectors is None:  # it failed: C was broken
+            state["pending_eigenvalues"], state["pending_vectors"] = np.full(self.n, np.nan), np.zeros((0, 0))
+        else:
+            state["pending_eigenvalues"], state["pending_vectors"] = eigenvalues.copy(), vectors.copy()
         return state
 
     def set_state(self, state: dict[str, Any]) -> None:
@@ -272,13 +279,11 @@ class CMAStrategy(CovarianceAdaptation):
 
         :param state: the dict returned by ``get_state`` (with the pending decomposition's result, if any)
         """
-        state = dict(state)
-        eigenvalues = state.pop("_pending_eigenvalues", None)
-        vectors = state.pop("_pending_vectors", None)
-        super().set_state(state)  # checks the class and n before anything is changed
+        super().set_state(state)  # checks the class, version, keys and n before anything is changed
+        eigenvalues = np.array(state["pending_eigenvalues"], dtype=np.float64)
+        vectors = np.array(state["pending_vectors"], dtype=np.float64, order="F")
         self._discard_pending()
-        if eigenvalues is not None and vectors is not None:
-            eigenvalues, vectors = np.array(eigenvalues, dtype=np.float64), np.array(vectors, dtype=np.float64, order="F")
+        if eigenvalues.size:
             failed = vectors.size == 0 or not np.all(np.isfinite(eigenvalues))
             self._pending = self.decomposition_executor.done(None if failed else eigenvalues, None if failed else vectors)
 

@@ -53,15 +53,14 @@ for policies) or at the best solution told so far (``restart_from="best"``), wit
 
 from __future__ import annotations
 
-import copy
 import math
 import warnings
-from typing import Any
+from typing import Any, ClassVar
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from sb3_es.strategies.base import LARGE_POPULATION_SIZE, EvolutionStrategy, pop_strategy_name, resolve_population_size
+from sb3_es.strategies.base import LARGE_POPULATION_SIZE, EvolutionStrategy, resolve_population_size
 from sb3_es.strategies.restart_options import (
     DEFAULT_FLAT_FITNESS_TOLERANCE,
     DEFAULT_MAX_RESTARTS,
@@ -79,6 +78,8 @@ from sb3_es.strategies.restart_options import (
     default_history_length,
     default_stagnation_generations,
 )
+from sb3_es.strategies.restart_rules import RestartRules
+from sb3_es.strategies.state import apply_state, check_state, collect_state, generator_from_state
 
 __all__ = [  # the options' names, importable from here as before the split
     "DEFAULT_FLAT_FITNESS_TOLERANCE",
@@ -100,12 +101,9 @@ __all__ = [  # the options' names, importable from here as before the split
 ]
 
 _INNER = "inner."
-#: attributes that are no state: the inner run (saved under _INNER keys), the RNG (saved as its state) and the
-#: constructor's class and options (the caller's, given again when the state is restored)
-_NOT_STATE = ("_inner", "_rng", "strategy_class", "strategy_options")
 
 
-class RestartStrategy:
+class RestartStrategy(RestartRules):
     """An :class:`EvolutionStrategy` that restarts itself, IPOP or BIPOP (see the module docstring).
 
     The first run is exactly ``strategy_class(n, sigma0, population_size, mean0, seed)``: until the
@@ -137,6 +135,23 @@ class RestartStrategy:
     :param strategy_options: further keywords for every run's ``strategy_class`` (not part of the saved state,
         kept by pickling), e.g. ``{"decomposition_executor": THREADS}`` for :class:`~sb3_es.strategies.CMAStrategy`
     """
+
+    #: version of the layout of :meth:`get_state` (:mod:`sb3_es.strategies.state`)
+    state_version: ClassVar[int] = 1
+    #: the wrapper's state keys -> attributes; the current run's state follows under ``"inner."`` keys
+    state_fields: ClassVar[dict[str, str]] = {
+        "n": "n", "sigma0": "sigma0", "regime": "regime", "options": "options",
+        "base_population_size": "base_population_size", "mean0": "_mean0", "restarts": "restarts",
+        "large_restarts": "_large_restarts", "budget_small": "_budget_small", "budget_large": "_budget_large",
+        "last_large_evaluations": "_last_large_evaluations", "generation": "_generation",
+        "finished_resets": "_finished_resets", "finished_flat": "_finished_flat",
+        "finished_collapsed": "_finished_collapsed", "best_fitness": "_best_f", "best_solution": "_best_x",
+        "runs": "runs", "run_best_fitness": "_run_best_f", "stagnant_generations": "_stagnant_generations",
+        "best_history": "_best_history", "stagnation_history": "_stagnation_history",
+    }  # fmt: skip
+    #: no state: the current run (saved under ``"inner."`` keys), the RNG (saved as its state) and the
+    #: constructor's class and options (the caller's, given again when the state is restored)
+    transient_attributes: ClassVar[tuple[str, ...]] = ("_inner", "_rng", "strategy_class", "strategy_options")
 
     strategy_class: type[EvolutionStrategy]
     n: int
@@ -258,7 +273,7 @@ class RestartStrategy:
     @property
     def n_flat_generations(self) -> int:
         """Flat generations (the distribution was kept) over all runs."""
-        return getattr(self, "_finished_flat", 0) + self._inner.n_flat_generations
+        return self._finished_flat + self._inner.n_flat_generations
 
     @property
     def n_collapsed_generations(self) -> int:
@@ -338,39 +353,36 @@ class RestartStrategy:
             self._restart(reason)
 
     def get_state(self) -> dict[str, Any]:
-        """Flat state dict: the wrapper's values, its RNG and the current run's state under ``"inner."`` keys."""
-        state = {k: copy.deepcopy(v) for k, v in self.__dict__.items() if k not in _NOT_STATE}
-        state["rng_state"] = copy.deepcopy(self._rng.bit_generator.state)
-        state["strategy"] = type(self).__name__
+        """Flat state dict: the wrapper's :attr:`state_fields`, its RNG, the inner strategy's class name
+        (``"inner_strategy"``) and the current run's state under ``"inner."`` keys."""
+        state = collect_state(self, self.state_fields, self.state_version, self._rng)
         state["inner_strategy"] = self.strategy_class.__name__
         for key, value in self._inner.get_state().items():
             state[_INNER + key] = value
         return state
 
     def set_state(self, state: dict[str, Any]) -> None:
-        """Restore a state produced by ``get_state`` (same inner strategy class and dimension).
+        """Restore a state produced by ``get_state`` (same inner strategy class, layout version and dimension).
 
         :param state: the dict returned by ``get_state``
         """
-        state = pop_strategy_name(state, type(self).__name__)
+        state = dict(state)
+        inner_state = {k[len(_INNER) :]: state.pop(k) for k in list(state) if k.startswith(_INNER)}
         inner_name = state.pop("inner_strategy", None)
+        state = check_state(state, type(self).__name__, self.state_version, self.state_fields)
         if inner_name != self.strategy_class.__name__:
             raise ValueError(f"state restarts {inner_name!r}, this RestartStrategy restarts {self.strategy_class.__name__}")
-        if state.get("n") != self.n:
-            raise ValueError(f"state has n={state.get('n')}, this strategy has n={self.n}")
-        inner_state = {k[len(_INNER) :]: state.pop(k) for k in list(state) if k.startswith(_INNER)}
-        rng_state = state.pop("rng_state")
-        state.setdefault("_finished_collapsed", 0)  # a state saved before the counter existed
+        if state["n"] != self.n:
+            raise ValueError(f"state has n={state['n']}, this strategy has n={self.n}")
+        if "sigma0" not in inner_state or "population_size" not in inner_state:
+            raise ValueError("RestartStrategy state has no inner strategy state (its 'inner.' keys)")
         inner = self.strategy_class(  # n was checked when this wrapper was built
             self.n, float(inner_state["sigma0"]), population_size=int(inner_state["population_size"]), check_memory=False,
             **self.strategy_options,
         )  # fmt: skip
         inner.set_state(inner_state)
-        bit_generator = getattr(np.random, rng_state["bit_generator"])()
-        bit_generator.state = rng_state
-        self.__dict__.update(copy.deepcopy(state))
-        self.options = {**RESTART_OPTIONS, **self.options}  # a state saved before an option existed: its default
-        self._rng = np.random.Generator(bit_generator)
+        apply_state(self, self.state_fields, state)
+        self._rng = generator_from_state(state["rng_state"])
         self._inner = inner
 
     def __getstate__(self) -> dict[str, Any]:
@@ -393,66 +405,6 @@ class RestartStrategy:
         )
 
     # ------------------------------------------------------------------ restarts
-    def _window(self, key: str) -> int:
-        value = self.options[key]
-        if value is not None:
-            return int(value)
-        default = default_stagnation_generations if key == "stagnation_generations" else default_history_length
-        return default(self.n, self.population_size)
-
-    def _within_tolerance(self, values: ArrayLike) -> bool:
-        v = np.asarray(values, dtype=np.float64)
-        tol = self.options["flat_fitness_tolerance"]
-        return bool(np.all(v == v[0])) or bool(np.all(np.isfinite(v)) and np.ptp(v) <= tol)
-
-    def _flat(self, f: NDArray[np.float64]) -> bool:
-        full = len(self._best_history) >= self._window("flat_fitness_generations")
-        return full and self._within_tolerance(f) and self._within_tolerance(self._best_history)
-
-    def _stop_reason(self, run: dict[str, Any], degenerate: bool, flat: bool) -> str | None:
-        target = self.options["target_fitness"]
-        if target is not None and self._best_f <= target:
-            return None  # the target is reached: the current run goes on
-        if degenerate and self.options["restart_on_degeneracy"]:
-            return "degeneracy"
-        if self._inner.sigma < self.options["min_sigma_ratio"] * run["sigma0"]:
-            return "sigma_collapse"
-        if self._inner.step_size < self.options["min_step_size_ratio"] * run["sigma0"]:
-            return "step_size_collapse"
-        if flat:
-            return "flat_fitness"
-        if self._stagnated():
-            return "stagnation"
-        if run["budget"] is not None and run["evaluations"] >= run["budget"]:
-            return "budget"
-        return None
-
-    def _stagnated(self) -> bool:
-        window = self._window("stagnation_generations")
-        if self.options["stagnation_test"] == "best":
-            return self._stagnant_generations >= window
-        history = np.asarray(self._stagnation_history, dtype=np.float64)
-        if len(history) < window:
-            return False
-        k = max(1, math.ceil(STAGNATION_FRACTION * window))
-        newest, oldest = np.median(history[-k:], axis=0), np.median(history[:k], axis=0)
-        return bool(np.all(newest >= oldest))  # lower is better: neither the best nor the median improved
-
-    def _large_population_size(self, k: int) -> int:
-        return max(2, round(self.base_population_size * self.options["population_factor"] ** k))
-
-    def _next_run(self) -> tuple[str, int, float, int | None] | None:
-        """(kind, lambda, sigma0, evaluation budget) of the next run, or None when no restart is left."""
-        if self.regime == "bipop" and self._budget_small < self._budget_large:
-            next_large = self._large_population_size(self._large_restarts + 1)
-            u1, u2 = self._rng.random(2)
-            lam = math.floor(self.base_population_size * (0.5 * next_large / self.base_population_size) ** (u1**2))
-            sigma = self.sigma0 * 10.0 ** (-2.0 * u2)
-            return "small", max(2, lam), float(sigma), max(1, self._last_large_evaluations // 2)
-        if self._large_restarts >= self.options["max_restarts"]:
-            return None
-        return "large", self._large_population_size(self._large_restarts + 1), self.sigma0, None
-
     def _restart(self, reason: str) -> None:
         finished = self.runs[-1]
         if finished["kind"] == "large":
@@ -473,7 +425,7 @@ class RestartStrategy:
         if kind == "large":
             self._large_restarts += 1
         self._finished_resets += self._inner.n_resets
-        self._finished_flat = getattr(self, "_finished_flat", 0) + self._inner.n_flat_generations
+        self._finished_flat += self._inner.n_flat_generations
         self._finished_collapsed += self._inner.n_collapsed_generations
         start = self._mean0 if self.options["restart_from"] == "mean0" or self._best_x is None else self._best_x
         seed = int(self._rng.integers(2**63 - 1))

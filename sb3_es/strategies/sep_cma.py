@@ -7,6 +7,8 @@ R. Ros & N. Hansen, "A simple modification in CMA-ES achieving linear time and s
 
 from __future__ import annotations
 
+from typing import ClassVar
+
 import numpy as np
 from numpy.typing import NDArray
 
@@ -15,6 +17,8 @@ from sb3_es.strategies.base import CovarianceAdaptation
 
 class SepCMAStrategy(CovarianceAdaptation):
     """CMA-ES restricted to a diagonal C; O(n) time and memory per sample (see :class:`EvolutionStrategy`)."""
+
+    state_fields: ClassVar[dict[str, str]] = {**CovarianceAdaptation.state_fields, "C_diag": "C_diag", "std": "_std"}
 
     def _learning_rate_factor(self) -> float:
         return (self.n + 2) / 3  # Ros & Hansen 2008, Sect. 2
