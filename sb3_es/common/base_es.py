@@ -14,8 +14,6 @@ lives in :mod:`sb3_es.strategies`.
 from __future__ import annotations
 
 import math
-import time
-from collections import deque
 from collections.abc import Callable
 from typing import Any, ClassVar, TypeVar
 
@@ -26,7 +24,6 @@ from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.running_mean_std import RunningMeanStd
 from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback
-from stable_baselines3.common.utils import configure_logger
 
 from sb3_es.common.best_candidate import BestCandidateMixin
 from sb3_es.common.callback_steps import CallbackSteps
@@ -43,6 +40,7 @@ from sb3_es.common.hyperparameters import (
 )
 from sb3_es.common.lifecycle import deferred_interrupt, sigterm_as_interrupt
 from sb3_es.common.obs_statistics import NonFiniteObsMixin, obs_statistics_snapshot, update_obs_statistics
+from sb3_es.common.sb3_compat import count_episodes, setup_learn_without_reset
 from sb3_es.common.serialization import STRATEGY_STATE_FILE, ESFileMixin
 from sb3_es.common.training_logs import GenerationEpisodes, TrainingLogsMixin
 from sb3_es.common.vec_slots import ObsChain
@@ -271,21 +269,9 @@ class BaseES(
         progress_bar: bool = False,
     ) -> tuple[int, BaseCallback]:
         """SB3's ``_setup_learn`` without its ``env.reset()``: every task resets its slot with its own seed,
-        and an unseeded reset would feed VecNormalize ``n_envs`` observations no training step saw."""
-        self.start_time = time.time_ns()
-        if self.ep_info_buffer is None or reset_num_timesteps:
-            self.ep_info_buffer = deque(maxlen=self._stats_window_size)
-            self.ep_success_buffer = deque(maxlen=self._stats_window_size)
-        if reset_num_timesteps:
-            self.num_timesteps = 0
-            self._episode_num = 0
-        else:
-            total_timesteps += self.num_timesteps
-        self._total_timesteps = total_timesteps
-        self._num_timesteps_at_start = self.num_timesteps
-        if not self._custom_logger:
-            self._logger = configure_logger(self.verbose, self.tensorboard_log, tb_log_name, reset_num_timesteps)
-        return total_timesteps, self._init_callback(callback, progress_bar)
+        and an unseeded reset would feed VecNormalize ``n_envs`` observations no training step saw
+        (:func:`~sb3_es.common.sb3_compat.setup_learn_without_reset`)."""
+        return setup_learn_without_reset(self, total_timesteps, callback, reset_num_timesteps, tb_log_name, progress_bar)
 
     def _episode_step_bound(self) -> int:
         """Steps after which an episode is truncated (:func:`~sb3_es.common.env_checks.episode_step_bound`)."""
@@ -347,5 +333,5 @@ class BaseES(
         self._update_best_candidate(candidates, fitness, generation.obs_rms)
         self.policy.set_flat_parameters(self.strategy.mean)
         self._pending_episodes.flush_into(self.ep_info_buffer, self.ep_success_buffer, result)  # type: ignore[arg-type]
-        self._episode_num += result.returns.size
+        count_episodes(self, result.returns.size)
         self._last_fitness = fitness

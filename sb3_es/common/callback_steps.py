@@ -31,7 +31,7 @@ from stable_baselines3.common.callbacks import BaseCallback
 
 from sb3_es.common.evaluation import RolloutResult
 from sb3_es.common.training_logs import GenerationEpisodes
-from sb3_es.common.vec_slots import record_monitor_episode, record_vec_monitor_episode
+from sb3_es.common.sb3_compat import record_monitor_episode, record_vec_monitor_episode
 
 
 class CallbackSteps:

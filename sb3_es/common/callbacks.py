@@ -27,6 +27,7 @@ from stable_baselines3.common.evaluation import evaluate_policy
 from stable_baselines3.common.monitor import Monitor
 from stable_baselines3.common.vec_env import DummyVecEnv, VecEnv, unwrap_vec_normalize
 
+from sb3_es.common.sb3_compat import set_timesteps_at_start
 from sb3_es.common.vec_slots import ObsChain, build_worker_vec_env
 from sb3_es.common.workers import make_env_factory
 
@@ -74,7 +75,7 @@ class ResumeTimestepsCallback(BaseCallback):
 
     def _init_callback(self) -> None:
         self.model.num_timesteps = self.resume_at
-        self.model._num_timesteps_at_start = self.resume_at  # frames per second count this session's steps only
+        set_timesteps_at_start(self.model, self.resume_at)  # frames per second count this session's steps only
 
     def _on_step(self) -> bool:
         return True

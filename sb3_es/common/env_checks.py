@@ -18,6 +18,8 @@ import gymnasium as gym
 from gymnasium.wrappers import TimeLimit
 from stable_baselines3.common.vec_env import DummyVecEnv, VecEnv, VecEnvWrapper
 
+from sb3_es.common.sb3_compat import time_limit_steps
+
 #: episode bound for an env without a TimeLimit when ``max_episode_steps`` is not given: a safety net
 #: that lets ``learn`` return, above the episodes of envs that bound themselves without a TimeLimit
 #: (Atari: 108000 frames, 27000 steps at frameskip 4)
@@ -31,7 +33,7 @@ def _time_limit(env: gym.Env) -> int | None:
     """``max_episode_steps`` of the outermost TimeLimit around ``env`` (None without one)."""
     while isinstance(env, gym.Wrapper):
         if isinstance(env, TimeLimit):
-            return int(env._max_episode_steps)
+            return time_limit_steps(env)
         env = env.env
     return None
 

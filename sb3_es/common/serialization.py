@@ -11,12 +11,10 @@ the finished archive in one pass. :class:`ESFileMixin` gives ``BaseES`` its ``sa
 
 from __future__ import annotations
 
-import base64
 import io
 import json
 import os
 import pathlib
-import pickletools
 import shutil
 import tempfile
 import uuid
@@ -31,6 +29,7 @@ from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.type_aliases import GymEnv, TensorDict
 
 from sb3_es.common.hyperparameters import RUNTIME_SETTINGS, check_hyperparameters, check_strategy_agrees
+from sb3_es.common.sb3_compat import SAVED_DATA_MEMBER, pickled_class_name
 
 #: name of the zip member holding the strategy state next to SB3's own files
 STRATEGY_STATE_FILE = "es_state.npz"
@@ -146,7 +145,8 @@ class ArchiveInfo:
         try:
             with zipfile.ZipFile(path) as archive:
                 self.members = archive.namelist()
-                self.data: dict[str, Any] = json.loads(archive.read("data")) if "data" in self.members else {}
+                has_data = SAVED_DATA_MEMBER in self.members
+                self.data: dict[str, Any] = json.loads(archive.read(SAVED_DATA_MEMBER)) if has_data else {}
                 self._state = archive.read(STRATEGY_STATE_FILE) if STRATEGY_STATE_FILE in self.members else None
         except zipfile.BadZipFile as e:
             raise ValueError(f"{path!r} is not a model file (not a zip archive: {e})") from e
@@ -161,18 +161,7 @@ class ArchiveInfo:
 
     def policy_class_name(self) -> str:
         """Dotted name of the saved policy class (from the pickle's GLOBAL opcodes, never executed)."""
-        entry = self.data.get("policy_class")
-        if not isinstance(entry, dict):
-            return repr(entry)
-        try:
-            strings = [
-                arg for op, arg, _ in pickletools.genops(base64.b64decode(entry[":serialized:"])) if isinstance(arg, str)
-            ]
-            if len(strings) >= 2:
-                return f"{strings[-2]}.{strings[-1]}"
-        except Exception:  # a damaged entry: fall back to the module name
-            pass
-        return f"{entry.get('__module__', '?')}.?"
+        return pickled_class_name(self.data.get("policy_class"))
 
     def read_state(self) -> tuple[dict[str, Any], dict[str, Any]]:
         """The strategy state and the other JSON values, after the format-version check."""

@@ -18,6 +18,7 @@ import numpy as np
 from stable_baselines3.common.utils import safe_mean
 
 from sb3_es.common.evaluation import RolloutResult
+from sb3_es.common.sb3_compat import timesteps_at_start
 
 
 class GenerationEpisodes:
@@ -88,7 +89,6 @@ class TrainingLogsMixin:
     strategy: Any
     start_time: float
     num_timesteps: int
-    _num_timesteps_at_start: int
     ep_info_buffer: deque | None
     ep_success_buffer: deque | None
     best_fitness: float
@@ -100,7 +100,7 @@ class TrainingLogsMixin:
         generation's keys on ``logger`` and dump them at ``num_timesteps``."""
         logger, strategy = self.logger, self.strategy
         time_elapsed = max((time.time_ns() - self.start_time) / 1e9, sys.float_info.epsilon)
-        fps = int((self.num_timesteps - self._num_timesteps_at_start) / time_elapsed)
+        fps = int((self.num_timesteps - timesteps_at_start(self)) / time_elapsed)  # type: ignore[arg-type]
         if self.ep_info_buffer:
             logger.record("rollout/ep_rew_mean", safe_mean([ep["r"] for ep in self.ep_info_buffer]))
             logger.record("rollout/ep_len_mean", safe_mean([ep["l"] for ep in self.ep_info_buffer]))

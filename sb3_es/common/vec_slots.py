@@ -5,17 +5,18 @@ so they never call ``VecEnv.step``/``reset`` (that would auto-reset slots, step 
 phantom episodes reach Monitor files and callbacks). Instead:
 
 * :class:`SlotStepper` steps and resets the base VecEnv's slots individually, and only the active
-  ones: a DummyVecEnv's gymnasium envs directly, a SubprocVecEnv's through its pipes (in parallel),
-  any other VecEnv through ``env_method``;
+  ones: a DummyVecEnv's gymnasium envs directly, any other VecEnv's through ``env_method`` (a SubprocVecEnv's
+  slots step in parallel, :func:`~sb3_es.common.sb3_compat.env_method_per_slot`);
 * :class:`ObsChain` applies the observation transforms of the supported VecEnv wrappers
   (:data:`SUPPORTED_WRAPPERS`) slot by slot, with a frame stack per slot that restarts at the slot's
   reset. VecMonitor episodes are recorded by the caller at real episode ends
-  (:func:`record_vec_monitor_episode`).
+  (:func:`~sb3_es.common.sb3_compat.record_vec_monitor_episode`).
+
+What this needs of SB3 beyond its public API is in :mod:`sb3_es.common.sb3_compat`.
 """
 
 from __future__ import annotations
 
-import time
 from typing import Any
 
 import gymnasium as gym
@@ -23,7 +24,6 @@ import numpy as np
 from stable_baselines3.common.monitor import Monitor
 from stable_baselines3.common.vec_env import (
     DummyVecEnv,
-    SubprocVecEnv,
     VecEnv,
     VecEnvWrapper,
     VecFrameStack,
@@ -31,6 +31,8 @@ from stable_baselines3.common.vec_env import (
     VecNormalize,
     VecTransposeImage,
 )
+
+from sb3_es.common.sb3_compat import env_method_per_slot, frame_stack_layout, transposes_images
 
 #: VecEnv wrappers ES rollouts support (any order; VecNormalize at most once)
 SUPPORTED_WRAPPERS = ("VecNormalize", "VecFrameStack", "VecTransposeImage", "VecMonitor")
@@ -45,7 +47,6 @@ class SlotStepper:
     def __init__(self, base: VecEnv) -> None:
         self.base = base
         self.envs = base.envs if isinstance(base, DummyVecEnv) else None
-        self.remotes = base.remotes if isinstance(base, SubprocVecEnv) else None
         n = base.num_envs
         self.rewards = np.zeros(n)
         self.dones = np.zeros(n, dtype=bool)
@@ -60,9 +61,6 @@ class SlotStepper:
         """
         if self.envs is not None:
             return self.envs[slot].reset(seed=seed)[0]
-        if self.remotes is not None:
-            self.remotes[slot].send(("reset", (seed, None)))
-            return self.remotes[slot].recv()[0]
         return self.base.env_method("reset", seed=seed, indices=[slot])[0][0]
 
     def step(self, actions: np.ndarray, obs: np.ndarray, active: np.ndarray) -> tuple[np.ndarray, np.ndarray, list]:
@@ -84,13 +82,9 @@ class SlotStepper:
                 self.dones[i] = terminated or truncated
                 self.truncated[i] = truncated and not terminated
             return self.rewards, self.dones, infos
-        if self.remotes is not None:  # the SubprocVecEnv worker calls env.step itself (no auto-reset), all in parallel
-            for i in indices:
-                self.remotes[i].send(("env_method", ("step", (actions[i],), {})))
-            results = [(i, self.remotes[i].recv()) for i in indices]
-        else:
-            results = [(i, self.base.env_method("step", actions[i], indices=[int(i)])[0]) for i in indices]
-        for i, (next_obs, reward, terminated, truncated, info) in results:
+        # the env's own step (no auto-reset); a SubprocVecEnv's slots step in parallel
+        results = env_method_per_slot(self.base, "step", [(int(i), (actions[i],)) for i in indices])
+        for i, (next_obs, reward, terminated, truncated, info) in zip(indices, results, strict=True):
             obs[i], self.rewards[i], infos[i] = next_obs, reward, info
             self.dones[i] = terminated or truncated
             self.truncated[i] = truncated and not terminated
@@ -101,10 +95,9 @@ class _FrameStack:
     """Per-slot frame stack of a VecFrameStack: shifted at every step, zeroed and restarted at the slot's reset."""
 
     def __init__(self, wrapper: VecFrameStack) -> None:
-        stacked = wrapper.stacked_obs
-        self.channels_first = bool(stacked.channels_first)
+        _, self.channels_first, stacked_shape = frame_stack_layout(wrapper)
         self.stack_axis = 1 if self.channels_first else -1  # of a batch of observations
-        self.buffer = np.zeros((wrapper.num_envs, *stacked.stacked_shape), dtype=wrapper.observation_space.dtype)
+        self.buffer = np.zeros((wrapper.num_envs, *stacked_shape), dtype=wrapper.observation_space.dtype)
 
     def _put_last(self, target: np.ndarray, frame: np.ndarray) -> None:
         width = frame.shape[self.stack_axis]
@@ -147,7 +140,7 @@ class ObsChain:
             elif isinstance(env, VecMonitor):
                 self.monitors.append(env)
             elif isinstance(env, VecTransposeImage):
-                if not env.skip:
+                if transposes_images(env):
                     stages.append(("transpose", env))
             elif isinstance(env, VecFrameStack):
                 stages.append(("stack", _FrameStack(env)))
@@ -212,11 +205,12 @@ class ObsChain:
         while isinstance(env, VecEnvWrapper):
             if isinstance(env, VecNormalize) and env.norm_obs:
                 described.append(("VecNormalize", {"clip_obs": env.clip_obs, "epsilon": env.epsilon}))
-            elif isinstance(env, VecTransposeImage) and not env.skip:
+            elif isinstance(env, VecTransposeImage) and transposes_images(env):
                 described.append(("VecTransposeImage", {}))
             elif isinstance(env, VecFrameStack):
-                order = "first" if env.stacked_obs.channels_first else "last"
-                described.append(("VecFrameStack", {"n_stack": env.stacked_obs.n_stack, "channels_order": order}))
+                n_stack, channels_first, _ = frame_stack_layout(env)
+                order = "first" if channels_first else "last"
+                described.append(("VecFrameStack", {"n_stack": n_stack, "channels_order": order}))
             env = env.venv
         return described[::-1]
 
@@ -241,24 +235,6 @@ def build_worker_vec_env(base: VecEnv, wrappers: list[tuple[str, dict[str, Any]]
     return env
 
 
-def record_vec_monitor_episode(monitor: VecMonitor, info: dict, episode_return: float, length: int) -> None:
-    """Do what VecMonitor does at a real episode end: ``info["episode"]``, its count and its results file.
-
-    :param monitor: a VecMonitor of the training env
-    :param info: the info dict of the episode's last step (gets ``info["episode"]``; read for the monitor's
-        ``info_keywords``)
-    :param episode_return: the episode's undiscounted return
-    :param length: the episode's length (environment steps)
-    """
-    episode = {"r": episode_return, "l": length, "t": round(time.time() - monitor.t_start, 6)}
-    for key in monitor.info_keywords:
-        episode[key] = info[key]
-    info["episode"] = episode
-    monitor.episode_count += 1
-    if monitor.results_writer:
-        monitor.results_writer.write_row(episode)
-
-
 def slot_monitors(base: VecEnv) -> list[Monitor | None] | None:
     """The Monitor of every slot of a DummyVecEnv (None for a slot without one); None for another VecEnv.
 
@@ -272,26 +248,3 @@ def slot_monitors(base: VecEnv) -> list[Monitor | None] | None:
             env = env.env
         monitors.append(env if isinstance(env, Monitor) else None)
     return monitors
-
-
-def record_monitor_episode(monitor: Monitor, info: dict, episode_return: float, length: int) -> None:
-    """Do what a Monitor does at an episode end, for an episode its env did not run (it ran on a worker).
-
-    :param monitor: the Monitor of the slot the episode would have run on in-process
-    :param info: the info dict of the episode's last step (gets ``info["episode"]``; read for the monitor's
-        ``info_keywords``)
-    :param episode_return: the episode's undiscounted return
-    :param length: the episode's length (environment steps)
-    """
-    elapsed = time.time() - monitor.t_start
-    episode = {"r": round(episode_return, 6), "l": length, "t": round(elapsed, 6)}
-    for key in monitor.info_keywords:
-        episode[key] = info[key]
-    monitor.episode_returns.append(episode_return)
-    monitor.episode_lengths.append(length)
-    monitor.episode_times.append(elapsed)
-    monitor.total_steps += length
-    episode.update(monitor.current_reset_info)
-    if monitor.results_writer:
-        monitor.results_writer.write_row(episode)
-    info["episode"] = episode
