@@ -6,9 +6,10 @@
 # counts n of Table "weights" in docs/zoo.md). All ES runs normalize observations with running statistics
 # (VecNormalize, obs only), start at m0 = 0 and use the linear policy without bias. The three ES share the
 # same settings.
-# Restarts (beyond the paper, off in every entry below): add `restarts: 'ipop'` (or 'bipop') and
+# Restarts (beyond the paper, off in every entry below): add `restart_regime: 'ipop'` (or 'bipop') and
 # optionally `restart_kwargs: {restart_from: 'best', stagnation_generations: 30}` to an entry, or pass
-# -params restarts:"'ipop'" on the command line; see docs/restarts.md.
+# -params restart_regime:"'ipop'" on the command line (`restarts`, its former name, still works, deprecated);
+# see docs/restarts.md.
 
 # Any env without an entry of its own (rl-zoo3 falls back to "default"): observation normalization on,
 # sigma0 0.1 (the paper's value for its classic-control, Box2D and Swimmer tasks; it used 0.05 for the other

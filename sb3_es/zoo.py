@@ -16,6 +16,7 @@ from typing import Any
 
 from sb3_es.cma_es import CMAES
 from sb3_es.common.base_es import BaseES
+from sb3_es.common.hyperparameters import rename_deprecated_keywords
 from sb3_es.csa_es import CSAES
 from sb3_es.sep_cma_es import SepCMAES
 from sb3_es.strategies import RESTART_FROM, RESTART_REGIMES
@@ -47,9 +48,9 @@ def default_config(algo: str) -> str:
 
 
 def sample_es_params(trial: Any, n_actions: int, n_envs: int, additional_args: dict) -> dict[str, Any]:
-    """Optuna sampler for the three ES: initial step size, population size and restarts.
+    """Optuna sampler for the three ES: initial step size, population size and restart regime.
 
-    ``restarts`` is one of :data:`RESTART_CHOICES`; with a regime, ``restart_from`` is sampled too.
+    ``restart_regime`` is one of :data:`RESTART_CHOICES`; with a regime, ``restart_from`` is sampled too.
 
     :param trial: optuna trial
     :param n_actions: number of actions (unused)
@@ -60,9 +61,9 @@ def sample_es_params(trial: Any, n_actions: int, n_envs: int, additional_args: d
     params = {
         "sigma0": trial.suggest_float("sigma0", 1e-3, 1.0, log=True),
         "population_size": trial.suggest_categorical("population_size", POPULATION_SIZES),
-        "restarts": trial.suggest_categorical("restarts", RESTART_CHOICES),
+        "restart_regime": trial.suggest_categorical("restart_regime", RESTART_CHOICES),
     }
-    if params["restarts"] != "none":
+    if params["restart_regime"] != "none":
         params["restart_from"] = trial.suggest_categorical("restart_from", list(RESTART_FROM))
     return convert_es_params(params)
 
@@ -70,16 +71,18 @@ def sample_es_params(trial: Any, n_actions: int, n_envs: int, additional_args: d
 def convert_es_params(params: dict[str, Any]) -> dict[str, Any]:
     """rl-zoo3 converter from a trial's params to hyperparameters.
 
-    ``restarts="none"`` becomes None, ``restart_from`` goes into ``restart_kwargs``; the rest keeps its name.
+    ``restart_regime="none"`` becomes None, ``restart_from`` goes into ``restart_kwargs``; the rest keeps its name.
+    A trial stored by an older sb3-es has ``restarts`` in place of ``restart_regime``: it is renamed, with a
+    ``DeprecationWarning``.
 
     :param params: the trial's params, as :func:`sample_es_params` suggests them (left unchanged)
     :return: hyperparameters for the algorithm's constructor
     """
-    hyperparams = dict(params)
-    restarts = hyperparams.pop("restarts", "none")
+    hyperparams = rename_deprecated_keywords(params, "the optuna trial's params")
+    restart_regime = hyperparams.pop("restart_regime", "none")
     restart_from = hyperparams.pop("restart_from", None)
-    if restarts not in (None, "none"):
-        hyperparams["restarts"] = restarts
+    if restart_regime not in (None, "none"):
+        hyperparams["restart_regime"] = restart_regime
         if restart_from is not None:
             hyperparams["restart_kwargs"] = {"restart_from": restart_from}
     return hyperparams
@@ -143,6 +146,8 @@ def _patch_exp_manager(module: Any) -> Callable[[], None]:
 
     @functools.wraps(original_preprocess)
     def _preprocess_hyperparams(self: Any, hyperparams: dict[str, Any]) -> Any:
+        if self.algo in ZOO_ALGOS:  # before -optimize merges the sampled hyperparameters (new names) into them
+            hyperparams = rename_deprecated_keywords(hyperparams, f"the {self.algo} hyperparameters (YAML or -params)")
         result = original_preprocess(self, hyperparams)
         if self.algo in ZOO_ALGOS:
             share_env_kwargs(self)

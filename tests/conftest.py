@@ -14,6 +14,10 @@ from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.vec_env import VecNormalize
 
 
+#: the algorithms' renamed keywords: (former name, name, a value that changes training, the other keywords it needs)
+RENAMED = [("restarts", "restart_regime", "ipop", {"restart_kwargs": {"stagnation_generations": 1}})]
+
+
 def normalized_env(env_id="Pendulum-v1", n_envs=2):
     """``make_vec_env(env_id, n_envs)`` under a VecNormalize of the observations only (the paper's setting)."""
     return VecNormalize(make_vec_env(env_id, n_envs=n_envs), norm_obs=True, norm_reward=False)

@@ -2,6 +2,7 @@
 observations, odd spaces, mismatching env factories, env objects changed after gym.make, the zoo hook."""
 
 import csv
+import inspect
 import math
 import os
 import subprocess
@@ -17,7 +18,9 @@ from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.logger import configure
 from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
 
-from sb3_es import CMAES, CSAES, SepCMAES
+from conftest import RENAMED
+
+from sb3_es import CMAES, CSAES, SepCMAES, zoo
 from sb3_es.common import env_checks
 from sb3_es.common.env_checks import DEFAULT_MAX_EPISODE_STEPS
 from sb3_es.common.workers import WorkerError
@@ -413,12 +416,32 @@ def test_collapsed_step_size_warns_and_its_count_survives_save_and_load(tmp_path
     assert loaded.strategy.n_collapsed_generations == model.strategy.n_collapsed_generations == 3
 
 
+@pytest.mark.parametrize(("old", "new", "value", "extra"), RENAMED)
+def test_a_keyword_given_under_its_new_and_its_former_name_is_refused(old, new, value, extra, tmp_path):
+    """A TypeError naming both, before any env is built: in the constructor (the new name as a keyword or
+    positionally), in load, and in rl-zoo3's hyperparameters."""
+    match = f"got both {new} and its deprecated former name {old}: pass {new} only"
+    with pytest.raises(TypeError, match=f"CSAES {match}"):
+        CSAES("LinearPolicy", "NoSuchEnv-v0", **{new: value, old: value})
+    parameters = list(inspect.signature(CSAES.__init__).parameters.values())[1:]
+    position = [p.name for p in parameters].index(new)
+    positional = ["LinearPolicy", "NoSuchEnv-v0", *(p.default for p in parameters[2:position]), value]
+    with pytest.raises(TypeError, match=match):
+        CSAES(*positional, **{old: value})
+    CSAES("LinearPolicy", "CartPole-v1", population_size=4, **extra, **{new: value}).save(tmp_path / "m")
+    with pytest.raises(TypeError, match=f"CSAES.load {match}"):
+        CSAES.load(tmp_path / "m", **{new: value, old: value})
+    with pytest.raises(TypeError, match=match):
+        zoo.convert_es_params({"sigma0": 0.1, new: value, old: value})
+
+
 @pytest.mark.parametrize("factor", [5000.0, 1e6])
 def test_restart_population_growth_is_bounded_at_construction(factor):
     """issue "trust, second round", item 4: restart_kwargs=dict(population_factor=5000.0) was accepted and the first
     restart ran one generation of 20 000 candidates; now refused before any work."""
     with pytest.raises(ValueError, match=r"population_factor must be a float in \[1, 10\] \(IPOP: 2\)"):
-        CSAES("LinearPolicy", "CartPole-v1", population_size=4, restarts="ipop", restart_kwargs=dict(population_factor=factor))
+        CSAES("LinearPolicy", "CartPole-v1", population_size=4, restart_regime="ipop",
+              restart_kwargs=dict(population_factor=factor))  # fmt: skip
 
 
 # ------------------------------------------------------------- issue "trust, second round", item 2: memory

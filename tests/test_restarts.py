@@ -351,8 +351,8 @@ def test_state_of_other_strategies_is_refused():
 @pytest.mark.parametrize(
     ("regime", "options", "error", "match"),
     [
-        ("pop", {}, ValueError, r"restarts must be None or one of \('ipop', 'bipop'\)"),
-        (None, {}, ValueError, "restarts must be None or one of"),
+        ("pop", {}, ValueError, r"regime must be one of \('ipop', 'bipop'\), got 'pop'"),
+        (None, {}, ValueError, "regime must be one of"),
         ("ipop", {"restart_from": "zero"}, ValueError, r"restart_from must be one of \('mean0', 'best'\)"),
         ("ipop", {"max_restarts": -1}, ValueError, "max_restarts"),
         ("ipop", {"max_restarts": 2.0}, ValueError, "max_restarts"),
@@ -401,10 +401,10 @@ QUICK = dict(stagnation_generations=1)
 
 @pytest.mark.parametrize("algo", _algorithms())
 def test_algorithm_without_firing_restarts_equals_the_plain_algorithm(algo):
-    """restarts="ipop" whose criteria never fire trains exactly like restarts=None (its first run)."""
+    """restart_regime="ipop" whose criteria never fire trains exactly like restart_regime=None (its first run)."""
     plain = algo("LinearPolicy", "Pendulum-v1", population_size=5, seed=4)
     plain.learn(3000)
-    wrapped = algo("LinearPolicy", "Pendulum-v1", population_size=5, seed=4, restarts="ipop",
+    wrapped = algo("LinearPolicy", "Pendulum-v1", population_size=5, seed=4, restart_regime="ipop",
                    restart_kwargs=dict(stagnation_generations=10**6, flat_fitness_generations=10**6))  # fmt: skip
     wrapped.learn(3000)
     assert wrapped.strategy.restarts == 0
@@ -419,7 +419,7 @@ def test_restarts_are_logged_and_the_best_candidate_is_kept(regime, tmp_path):
 
     from sb3_es import CSAES
 
-    model = CSAES("LinearPolicy", "Pendulum-v1", population_size=4, seed=0, restarts=regime, restart_kwargs=QUICK,
+    model = CSAES("LinearPolicy", "Pendulum-v1", population_size=4, seed=0, restart_regime=regime, restart_kwargs=QUICK,
                   stats_window_size=10**6)  # fmt: skip
     model.set_logger(configure(str(tmp_path), ["csv"]))
     model.learn(16_000, log_interval=1)
@@ -443,7 +443,7 @@ def test_exact_resume_after_save_load_across_restarts(algo, regime, tmp_path):
     from stable_baselines3.common.env_util import make_vec_env
     from stable_baselines3.common.vec_env import VecNormalize
 
-    kwargs = dict(population_size=4, seed=3, restarts=regime, restart_kwargs=QUICK)
+    kwargs = dict(population_size=4, seed=3, restart_regime=regime, restart_kwargs=QUICK)
     reference = algo("LinearPolicy", normalized_env(), **kwargs)
     reference.learn(4000)
     reference.learn(4000, reset_num_timesteps=False)
@@ -471,7 +471,7 @@ def test_a_model_saved_before_the_stagnation_history_existed_loads_and_resumes(t
     from sb3_es import CSAES
     from sb3_es.strategies import RestartStrategy
 
-    kwargs = dict(population_size=4, seed=2, restarts="ipop", restart_kwargs=QUICK)
+    kwargs = dict(population_size=4, seed=2, restart_regime="ipop", restart_kwargs=QUICK)
     reference = CSAES("LinearPolicy", "Pendulum-v1", **kwargs)
     reference.learn(2000)
     reference.save(tmp_path / "model")
@@ -502,7 +502,7 @@ def test_restarts_on_two_workers_match_in_process():
     results = []
     for n_workers in (1, 2):
         model = SepCMAES("LinearPolicy", normalized_env(), population_size=4, seed=1, n_workers=n_workers,
-                         restarts="ipop", restart_kwargs=QUICK)  # fmt: skip
+                         restart_regime="ipop", restart_kwargs=QUICK)  # fmt: skip
         model.learn(8000)
         results.append(model)
     a, b = results
@@ -519,7 +519,7 @@ def test_target_return_keeps_a_solved_cartpole_run(tmp_path):
     runs = {}
     for target in (None, 500):
         kwargs = dict(flat_fitness_generations=3) | ({} if target is None else dict(target_return=target))
-        model = CSAES("LinearPolicy", "CartPole-v1", population_size=4, seed=0, restarts="ipop", restart_kwargs=kwargs)
+        model = CSAES("LinearPolicy", "CartPole-v1", population_size=4, seed=0, restart_regime="ipop", restart_kwargs=kwargs)
         model.learn(30_000)
         assert model.best_fitness == 500
         runs[target] = [run["stop"] for run in model.strategy.runs]
@@ -533,23 +533,24 @@ def test_restart_model_refuses_a_plain_state(tmp_path):
     from sb3_es import CSAES
 
     CSAES("LinearPolicy", "CartPole-v1", population_size=4).save(tmp_path / "plain")
-    model = CSAES("LinearPolicy", "CartPole-v1", population_size=4, restarts="ipop")
+    model = CSAES("LinearPolicy", "CartPole-v1", population_size=4, restart_regime="ipop")
     model.save(tmp_path / "restarts")
     assert CSAES.load(tmp_path / "restarts").strategy.regime == "ipop"
-    assert CSAES.load(tmp_path / "plain").restarts is None
+    assert CSAES.load(tmp_path / "plain").restart_regime is None
     with pytest.raises(ValueError, match="state is of strategy 'RestartStrategy'"):
-        CSAES.load(tmp_path / "restarts", custom_objects={"restarts": None, "restart_kwargs": {}})
+        CSAES.load(tmp_path / "restarts", custom_objects={"restart_regime": None, "restart_kwargs": {}})
 
 
 @pytest.mark.parametrize(
     ("kwargs", "error", "match"),
     [
-        (dict(restarts="ipop2"), ValueError, r"restarts must be None or one of \('ipop', 'bipop'\)"),
-        (dict(restart_kwargs=dict(max_restarts=3)), ValueError, r"restart_kwargs \['max_restarts'\] need restarts="),
-        (dict(restarts="bipop", restart_kwargs=dict(G=3)), TypeError, r"unknown restart option\(s\) \['G'\]"),
-        (dict(restarts="ipop", restart_kwargs="dict(restart_from='best')"), TypeError, "restart_kwargs must be a dict"),
-        (dict(restarts="ipop", restart_kwargs=dict(target_fitness=-500)), TypeError, "takes target_return"),
-        (dict(restarts="ipop", restart_kwargs=dict(target_return=math.nan)), ValueError, "target_return must be None"),
+        (dict(restart_regime="ipop2"), ValueError, r"restart_regime must be None or one of \('ipop', 'bipop'\)"),
+        (dict(restart_regime=3), ValueError, r"restart_regime must be None or one of .*got 3"),
+        (dict(restart_kwargs=dict(max_restarts=3)), ValueError, r"restart_kwargs \['max_restarts'\] need restart_regime="),
+        (dict(restart_regime="bipop", restart_kwargs=dict(G=3)), TypeError, r"unknown restart option\(s\) \['G'\]"),
+        (dict(restart_regime="ipop", restart_kwargs="dict(restart_from='best')"), TypeError, "restart_kwargs must be a dict"),
+        (dict(restart_regime="ipop", restart_kwargs=dict(target_fitness=-500)), TypeError, "takes target_return"),
+        (dict(restart_regime="ipop", restart_kwargs=dict(target_return=math.nan)), ValueError, "target_return must be None"),
     ],
 )
 def test_bad_restart_arguments_fail_before_the_env_is_built(kwargs, error, match):
@@ -563,10 +564,11 @@ def test_optuna_sampler_offers_restarts():
     optuna = pytest.importorskip("optuna")
     from sb3_es import zoo
 
-    trial = optuna.trial.FixedTrial({"sigma0": 0.1, "population_size": 8, "restarts": "bipop", "restart_from": "best"})
+    trial = optuna.trial.FixedTrial({"sigma0": 0.1, "population_size": 8, "restart_regime": "bipop", "restart_from": "best"})
     assert zoo.sample_es_params(trial, 1, 1, {}) == {
-        "sigma0": 0.1, "population_size": 8, "restarts": "bipop", "restart_kwargs": {"restart_from": "best"}}  # fmt: skip
-    trial = optuna.trial.FixedTrial({"sigma0": 0.2, "population_size": 4, "restarts": "none"})
+        "sigma0": 0.1, "population_size": 8, "restart_regime": "bipop",
+        "restart_kwargs": {"restart_from": "best"}}  # fmt: skip
+    trial = optuna.trial.FixedTrial({"sigma0": 0.2, "population_size": 4, "restart_regime": "none"})
     assert zoo.sample_es_params(trial, 1, 1, {}) == {"sigma0": 0.2, "population_size": 4}
     assert zoo.convert_es_params(trial.params) == {"sigma0": 0.2, "population_size": 4}
     assert zoo.RESTART_CHOICES == ["none", "ipop", "bipop"]

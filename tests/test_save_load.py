@@ -350,7 +350,7 @@ def test_committed_fixtures_still_load(version):
 
 def test_checkpoint_of_a_restarting_strategy_resumes_exactly(tmp_path):
     """IPOP restarts (the population grows): a checkpoint inside a generation after a restart resumes exactly."""
-    kwargs = dict(population_size=4, seed=1, restarts="ipop", restart_kwargs=dict(stagnation_generations=1))
+    kwargs = dict(population_size=4, seed=1, restart_regime="ipop", restart_kwargs=dict(stagnation_generations=1))
     total = 4000
     reference = CSAES("LinearPolicy", normalized_env(), **kwargs)
     checkpoint = CheckpointCallback(save_freq=150, save_path=str(tmp_path), name_prefix="es", save_vecnormalize=True)

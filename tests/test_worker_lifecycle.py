@@ -181,7 +181,7 @@ def test_more_workers_than_candidates_are_clamped_with_a_warning():
 
 
 def test_restarts_that_can_grow_the_population_keep_every_worker(recwarn):
-    model = CSAES("LinearPolicy", "CartPole-v1", population_size=2, n_workers=3, seed=0, restarts="ipop")
+    model = CSAES("LinearPolicy", "CartPole-v1", population_size=2, n_workers=3, seed=0, restart_regime="ipop")
     assert not [w for w in recwarn if "more than population_size" in str(w.message)]
     recorder = PidRecorder()
     model.learn(100, callback=recorder)

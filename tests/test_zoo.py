@@ -17,7 +17,8 @@ import yaml
 pytest.importorskip("rl_zoo3")
 
 from sb3_es import zoo
-from sb3_es.strategies import resolve_population_size
+from sb3_es.common.hyperparameters import RENAMED_KEYWORDS
+from sb3_es.strategies import RestartStrategy, resolve_population_size
 
 ALGOS = list(zoo.ZOO_ALGOS)
 #: (major, minor) of the installed rl-zoo3: CI also tests the oldest we declare (2.4)
@@ -213,19 +214,20 @@ def test_optimize_samples_sigma0_and_population_size(tmp_path):
     trials = re.findall(r"Trial \d+ finished with value: ([-\d.]+) and parameters: (\{.*?\})", out)
     assert len(trials) == 3, out[-2000:]
     params = [eval(p) for _, p in trials]
-    assert all(set(p) - {"restart_from"} == {"sigma0", "population_size", "restarts"} for p in params)
-    assert all(p["restarts"] in zoo.RESTART_CHOICES and ("restart_from" in p) == (p["restarts"] != "none") for p in params)
+    assert all(set(p) - {"restart_from"} == {"sigma0", "population_size", "restart_regime"} for p in params)
+    assert all(p["restart_regime"] in zoo.RESTART_CHOICES and ("restart_from" in p) == (p["restart_regime"] != "none")
+               for p in params)  # fmt: skip
     assert len({p["sigma0"] for p in params}) == 3
 
 
 @pytest.mark.slow
 def test_restarts_from_the_command_line(tmp_path):
-    """-params restarts:"'ipop'" restart_kwargs:"dict(...)" reaches the algorithm; the saved model has restarted."""
+    """-params restart_regime:"'ipop'" restart_kwargs:"dict(...)" reaches the algorithm; the saved model has restarted."""
     run(["-m", "rl_zoo3.train", "--algo", "csa_es", "--env", "Pendulum-v1", "-n", "6000", "--vec-env", "dummy", "--seed", "1",
-         "-params", "restarts:'ipop'", "restart_kwargs:dict(stagnation_generations=1, restart_from='best')",
+         "-params", "restart_regime:'ipop'", "restart_kwargs:dict(stagnation_generations=1, restart_from='best')",
          "population_size:4"], cwd=tmp_path)  # fmt: skip
     model = zoo.ZOO_ALGOS["csa_es"].load(tmp_path / "logs" / "csa_es" / "Pendulum-v1_1" / "Pendulum-v1.zip")
-    assert model.restarts == "ipop" and model.restart_kwargs == {"stagnation_generations": 1, "restart_from": "best"}
+    assert model.restart_regime == "ipop" and model.restart_kwargs == {"stagnation_generations": 1, "restart_from": "best"}
     assert model.strategy.restarts >= 1 and model.strategy.population_size == 4 * 2**model.strategy.restarts
 
 
@@ -333,6 +335,7 @@ def test_every_yaml_key_is_accepted():
         accepted = set(inspect.signature(cls.__init__).parameters) | ZOO_KEYS
         unknown = set(params) - accepted
         assert not unknown, f"{algo}.yml {env_id}: unknown keys {unknown}"
+        assert not set(params) & set(RENAMED_KEYWORDS), f"{algo}.yml {env_id}: a deprecated key"
         assert params["policy"] in cls.policy_aliases
         assert params["sigma0"] > 0
         resolve_population_size(params["population_size"], 8)
@@ -393,6 +396,33 @@ def test_atari_entries_state_the_games_own_episode_bound():
             assert spec.max_episode_steps is None
             frames = spec.kwargs["max_num_frames_per_episode"]
             assert params["max_episode_steps"] == frames // params["env_kwargs"]["frameskip"] == 27000, (algo, env_id)
+
+
+def test_zoo_takes_restart_regime_and_still_the_former_restarts_key(tmp_path):
+    """YAML / -params hyperparameters (in process, as rl_zoo3.train builds the model) and a stored optuna trial: the
+    new key as is, the former one renamed with a DeprecationWarning."""
+    import argparse
+    import warnings
+
+    from rl_zoo3.exp_manager import ExperimentManager
+
+    zoo.register()
+    for key in ("restart_regime", "restarts"):
+        manager = ExperimentManager(argparse.Namespace(env_kwargs=None), "csa_es", "Pendulum-v1", str(tmp_path / key),
+                                    hyperparams={key: "ipop", "population_size": 4}, verbose=0)  # fmt: skip
+        with warnings.catch_warnings(record=True) as record:
+            warnings.simplefilter("always")
+            model, _ = manager.setup_experiment()
+        deprecations = [w for w in record if "restarts is deprecated, use restart_regime" in str(w.message)]
+        assert [w.category for w in deprecations] == [DeprecationWarning] * (key == "restarts")
+        assert model.restart_regime == "ipop" and isinstance(model.strategy, RestartStrategy)
+        model.get_env().close()
+    converted = {"sigma0": 0.1, "restart_regime": "bipop", "restart_kwargs": {"restart_from": "best"}}
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", DeprecationWarning)
+        assert zoo.convert_es_params({"sigma0": 0.1, "restart_regime": "bipop", "restart_from": "best"}) == converted
+    with pytest.warns(DeprecationWarning, match="the optuna trial's params: restarts is deprecated, use restart_regime"):
+        assert zoo.convert_es_params({"sigma0": 0.1, "restarts": "bipop", "restart_from": "best"}) == converted
 
 
 def test_ram_wrapper_scales_and_refuses_pixels():

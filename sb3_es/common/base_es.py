@@ -34,9 +34,11 @@ from sb3_es.common.env_checks import DEFAULT_MAX_EPISODE_STEPS, episode_step_bou
 from sb3_es.common.evaluation import check_vec_env, evaluate_candidates
 from sb3_es.common.generation import Generation, GenerationGuardMixin, GenerationStart
 from sb3_es.common.hyperparameters import (
+    accept_renamed_keywords,
     check_hyperparameters,
-    check_restarts,
+    check_restart_regime,
     checked_max_episode_steps,
+    renamed_attribute,
     strategy_restart_options,
     warn_population_and_workers,
     warn_unusual_hyperparameters,
@@ -88,13 +90,14 @@ class BaseES(
     :param ray_address: address of an existing Ray cluster (overrides ``$RAY_ADDRESS``).
         ``n_workers``, ``worker_backend``, ``env_factory`` and ``ray_address`` are runtime settings: ``save``
         does not store them; pass them to ``load`` again
-    :param restarts: None (one run, the paper's setting), ``"ipop"`` (restart with a doubled population
+    :param restart_regime: None (one run, the paper's setting), ``"ipop"`` (restart with a doubled population
         when a run stagnates, Auger & Hansen 2005) or ``"bipop"`` (Hansen 2009), see
-        :class:`~sb3_es.strategies.RestartStrategy`
+        :class:`~sb3_es.strategies.RestartStrategy` (whose ``restarts`` counts the restarts so far). Formerly
+        ``restarts``: that name is still accepted, with a ``DeprecationWarning``
     :param restart_kwargs: options of the restarts (``restart_from``, ``max_restarts``,
         ``stagnation_generations``, ... see :data:`~sb3_es.strategies.RESTART_OPTIONS`), with ``target_return``
         (no restart once a candidate's training fitness reached it, e.g. 500 on CartPole) in place of the
-        strategy's ``target_fitness``; only with ``restarts``
+        strategy's ``target_fitness``; only with ``restart_regime``
     :param max_episode_steps: truncate every episode after this many steps (as a TimeLimit would), in addition
         to the env's own TimeLimit; None (default): the env's TimeLimit, and for an env without one
         ``DEFAULT_MAX_EPISODE_STEPS`` (100000) with a warning, so that ``learn`` always returns
@@ -106,7 +109,9 @@ class BaseES(
     strategy_class: ClassVar[type[EvolutionStrategy]]
     policy: LinearPolicy
     strategy: EvolutionStrategy | RestartStrategy
+    restarts = renamed_attribute("restarts")
 
+    @accept_renamed_keywords
     def __init__(
         self,
         policy: str | type[LinearPolicy],
@@ -126,7 +131,7 @@ class BaseES(
         worker_backend: str = "process",
         env_factory: Callable[[], gym.Env] | None = None,
         ray_address: str | None = None,
-        restarts: str | None = None,
+        restart_regime: str | None = None,
         restart_kwargs: dict[str, Any] | None = None,
         max_episode_steps: int | None = None,
         _init_setup_model: bool = True,
@@ -142,7 +147,7 @@ class BaseES(
             worker_backend=worker_backend,
             env_factory=env_factory,
         )
-        check_restarts(restarts, restart_kwargs)
+        check_restart_regime(restart_regime, restart_kwargs)
         warn_unusual_hyperparameters(sigma0, n_eval_episodes)
         max_episode_steps = checked_max_episode_steps(max_episode_steps)
         super().__init__(
@@ -166,7 +171,7 @@ class BaseES(
         self.worker_backend = worker_backend
         self.env_factory = env_factory
         self.ray_address = ray_address
-        self.restarts = restarts
+        self.restart_regime = restart_regime
         self.restart_kwargs = dict(restart_kwargs or {})
         self.max_episode_steps = max_episode_steps
         #: episodes (cumulative) with a non-finite observation: kept out of VecNormalize, their candidate ranks worst
@@ -199,15 +204,15 @@ class BaseES(
             seed=int(strategy_seed.generate_state(1)[0]),
         )
         options = self._strategy_options()
-        if self.restarts is None:
+        if self.restart_regime is None:
             self.strategy = self.strategy_class(*strategy_args, **strategy_kwargs, **options)  # type: ignore[arg-type]
         else:  # the first run is the strategy above; RestartStrategy replaces it when it stagnates
             self.strategy = RestartStrategy(
-                self.strategy_class, *strategy_args, **strategy_kwargs, regime=self.restarts,
+                self.strategy_class, *strategy_args, **strategy_kwargs, regime=self.restart_regime,
                 **strategy_restart_options(self.restart_kwargs), strategy_options=options,
             )
         self._episode_rng = np.random.default_rng(episode_seed)
-        warn_population_and_workers(self.strategy.population_size, self.n_workers, self.restarts, self.worker_backend)
+        warn_population_and_workers(self.strategy.population_size, self.n_workers, self.restart_regime, self.worker_backend)
 
     def _strategy_options(self) -> dict[str, Any]:
         """Keywords for ``strategy_class`` besides the ES parameters (none here; see :class:`~sb3_es.CMAES`)."""

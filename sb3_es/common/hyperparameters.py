@@ -1,16 +1,19 @@
-"""Hyperparameter checks shared by the constructor and ``load``, and the settings that are never saved."""
+"""Hyperparameter checks shared by the constructor and ``load``, the settings that are never saved, and the renamed
+keywords (their former names are still accepted, with a ``DeprecationWarning``)."""
 
 from __future__ import annotations
 
+import functools
+import inspect
 import math
 import numbers
 import os
 import warnings
-from collections.abc import Callable
-from typing import Any
+from collections.abc import Callable, Collection
+from typing import Any, TypeVar
 
 from sb3_es.common.workers import WORKER_BACKENDS
-from sb3_es.strategies import check_restart_options, resolve_population_size
+from sb3_es.strategies import RESTART_REGIMES, check_restart_options, resolve_population_size
 from sb3_es.strategies.base import LARGE_POPULATION_SIZE
 
 #: sigma0 outside this range is accepted with a warning (float32 policy weights lose a smaller step; a
@@ -24,6 +27,91 @@ N_EVAL_EPISODES_WARN = 1_000
 
 #: where and how to run, not what was learned: never saved (pass them to ``load`` again), with their defaults
 RUNTIME_SETTINGS: dict[str, Any] = {"n_workers": 1, "worker_backend": "process", "env_factory": None, "ray_address": None}
+
+#: keywords of the algorithms that were renamed, former name -> name: the former one is still accepted (with a
+#: ``DeprecationWarning``) by the constructor, ``load``, rl-zoo3's hyperparameters and stored optuna trials, and a
+#: model file that stores it loads it under the new name
+RENAMED_KEYWORDS: dict[str, str] = {"restarts": "restart_regime"}
+#: why each keyword was renamed (the end of its deprecation message)
+_RENAMED_BECAUSE = {
+    "restarts": "it names the regime, while RestartStrategy.restarts and pycma's restarts are counts",
+}
+
+_Init = TypeVar("_Init", bound=Callable[..., None])
+
+
+def rename_deprecated_keywords(
+    values: dict[str, Any], where: str, stacklevel: int = 2, also_given: Collection[str] = ()
+) -> dict[str, Any]:
+    """``values`` with the former names of :data:`RENAMED_KEYWORDS` replaced by the new ones, warning once for each.
+
+    :param values: keyword arguments or hyperparameters, as given
+    :param where: what they were given to, for the messages (e.g. ``"CSAES"``, ``"CSAES.load"``)
+    :param stacklevel: ``warnings.warn``'s stacklevel as seen from the caller of this function (2: its caller)
+    :param also_given: names given besides ``values`` (e.g. as positional arguments): a former name given with its
+        new name in either is a TypeError
+    :return: a new dict (the renamed entries last)
+    """
+    renamed = dict(values)
+    for old, new in RENAMED_KEYWORDS.items():
+        if old not in renamed:
+            continue
+        if new in renamed or new in also_given:
+            raise TypeError(f"{where} got both {new} and its deprecated former name {old}: pass {new} only")
+        warnings.warn(
+            f"{where}: {old} is deprecated, use {new} (the same values): {_RENAMED_BECAUSE[old]}",
+            DeprecationWarning,
+            stacklevel=stacklevel + 1,
+        )
+        renamed[new] = renamed.pop(old)
+    return renamed
+
+
+def accept_renamed_keywords(init: _Init) -> _Init:
+    """Decorate an algorithm's ``__init__`` so that it takes the former names of :data:`RENAMED_KEYWORDS` too.
+
+    A former name is passed on under its new name with a ``DeprecationWarning`` pointing at the caller's line;
+    given together with the new name (as a keyword or positionally) it is a TypeError naming both. The signature
+    stays that of ``init`` (``inspect.signature`` follows ``__wrapped__``).
+
+    :param init: the ``__init__`` to wrap
+    :return: the wrapped ``__init__``
+    """
+    positional = [
+        name
+        for name, parameter in inspect.signature(init).parameters.items()
+        if parameter.kind in (inspect.Parameter.POSITIONAL_ONLY, inspect.Parameter.POSITIONAL_OR_KEYWORD)
+    ]
+
+    @functools.wraps(init)
+    def __init__(self: Any, *args: Any, **kwargs: Any) -> None:
+        if not RENAMED_KEYWORDS.keys().isdisjoint(kwargs):
+            kwargs = rename_deprecated_keywords(kwargs, type(self).__name__, stacklevel=2,
+                                                also_given=positional[1 : len(args) + 1])  # fmt: skip
+        init(self, *args, **kwargs)
+
+    return __init__  # type: ignore[return-value]
+
+
+def renamed_attribute(old: str) -> property:
+    """A property under the former name ``old`` of a model attribute (:data:`RENAMED_KEYWORDS`): reading or setting
+    it reads or sets the new attribute, with a ``DeprecationWarning``.
+
+    :param old: a key of :data:`RENAMED_KEYWORDS`
+    :return: the property, for the algorithm class's body
+    """
+    new = RENAMED_KEYWORDS[old]
+    message = f"{old} is deprecated, use {new} (the same values): {_RENAMED_BECAUSE[old]}"
+
+    def get(self: Any) -> Any:
+        warnings.warn(message, DeprecationWarning, stacklevel=2)
+        return getattr(self, new)
+
+    def set(self: Any, value: Any) -> None:
+        warnings.warn(message, DeprecationWarning, stacklevel=2)
+        setattr(self, new, value)
+
+    return property(get, set, doc=f"Deprecated: the former name of ``{new}`` (reading or setting it warns).")
 
 
 def _check_real(name: str, value: Any, kind: str, allowed: str, valid: Callable[[float], bool]) -> None:
@@ -103,19 +191,23 @@ def checked_max_episode_steps(value: Any) -> int | None:
     return int(value)
 
 
-def check_restarts(restarts: str | None, restart_kwargs: Any) -> None:
+def check_restart_regime(restart_regime: str | None, restart_kwargs: Any) -> None:
     """Raise a ValueError/TypeError for a bad restart regime or options (options only with a regime).
 
-    :param restarts: the algorithm's ``restarts`` (``"ipop"``, ``"bipop"`` or None)
+    :param restart_regime: the algorithm's ``restart_regime`` (``"ipop"``, ``"bipop"`` or None)
     :param restart_kwargs: the algorithm's ``restart_kwargs`` (a dict or None)
     """
     if restart_kwargs is not None and not isinstance(restart_kwargs, dict):
         raise TypeError(f"restart_kwargs must be a dict or None, got {restart_kwargs!r}")
-    if restarts is None:
+    if restart_regime is not None and (not isinstance(restart_regime, str) or restart_regime not in RESTART_REGIMES):
+        raise ValueError(f"restart_regime must be None or one of {RESTART_REGIMES}, got {restart_regime!r}")
+    if restart_regime is None:
         if restart_kwargs:
-            raise ValueError(f"restart_kwargs {sorted(restart_kwargs)} need restarts='ipop' or 'bipop', got restarts=None")
+            raise ValueError(
+                f"restart_kwargs {sorted(restart_kwargs)} need restart_regime='ipop' or 'bipop', got restart_regime=None"
+            )
     else:
-        check_restart_options(restarts, strategy_restart_options(restart_kwargs))
+        check_restart_options(restart_regime, strategy_restart_options(restart_kwargs))
 
 
 def strategy_restart_options(restart_kwargs: dict[str, Any] | None) -> dict[str, Any]:
@@ -156,12 +248,12 @@ def warn_unusual_hyperparameters(sigma0: float, n_eval_episodes: int) -> None:
         )
 
 
-def warn_population_and_workers(population: int, n_workers: int, restarts: str | None, worker_backend: str) -> None:
+def warn_population_and_workers(population: int, n_workers: int, restart_regime: str | None, worker_backend: str) -> None:
     """Warn on a huge population, on more workers than candidates (they are clamped) or than CPUs (processes).
 
     :param population: the strategy's lambda
     :param n_workers: workers asked for
-    :param restarts: the restart regime (restarts can grow the population: no clamping then)
+    :param restart_regime: the restart regime (restarts can grow the population: no clamping then)
     :param worker_backend: ``"process"`` or ``"ray"`` (only processes compete for this machine's CPUs)
     """
     if population > POPULATION_WARN_SIZE:
@@ -170,14 +262,14 @@ def warn_population_and_workers(population: int, n_workers: int, restarts: str |
             f"per generation (> {POPULATION_WARN_SIZE})",
             stacklevel=3,
         )
-    if n_workers > population and restarts is None:
+    if n_workers > population and restart_regime is None:
         warnings.warn(
             f"n_workers={n_workers} is more than population_size={population}: "
             f"only {population} workers are started (one candidate each)",
             stacklevel=3,
         )
     cpus = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
-    started = n_workers if restarts is not None else min(n_workers, population)
+    started = n_workers if restart_regime is not None else min(n_workers, population)
     if worker_backend == "process" and started > cpus:
         warnings.warn(
             f"n_workers={started} worker processes on {cpus} CPUs: they will only "

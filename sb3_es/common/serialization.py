@@ -28,9 +28,16 @@ from typing import IO, Any, TypeVar
 import numpy as np
 import torch as th
 from stable_baselines3.common.base_class import BaseAlgorithm
+from stable_baselines3.common.save_util import json_to_data
 from stable_baselines3.common.type_aliases import GymEnv, TensorDict
 
-from sb3_es.common.hyperparameters import RUNTIME_SETTINGS, check_hyperparameters, check_strategy_agrees
+from sb3_es.common.hyperparameters import (
+    RENAMED_KEYWORDS,
+    RUNTIME_SETTINGS,
+    check_hyperparameters,
+    check_strategy_agrees,
+    rename_deprecated_keywords,
+)
 
 #: name of the zip member holding the strategy state next to SB3's own files
 STRATEGY_STATE_FILE = "es_state.npz"
@@ -212,17 +219,33 @@ def check_state_keys(state: dict[str, Any], meta: dict[str, Any], expected: set[
         )
 
 
+def renamed_attributes(data: dict[str, Any], kwargs: dict[str, Any], custom_objects: dict[str, Any]) -> dict[str, Any]:
+    """The attributes a file written before a rename stores under a former name (:data:`RENAMED_KEYWORDS`), under
+    their new names: SB3 would restore them under the former one, which the model no longer reads.
+
+    :param data: the file's ``data`` member (JSON, not deserialized)
+    :param kwargs: the keyword arguments given to ``load``, new names only (they win over the file)
+    :param custom_objects: SB3's ``custom_objects`` (they win over the file, under either name)
+    :return: new name -> value, for those not in ``kwargs``
+    """
+    stored = {old: data[old] for old, new in RENAMED_KEYWORDS.items() if old in data and new not in data and new not in kwargs}
+    values = json_to_data(json.dumps(stored), custom_objects)
+    return {RENAMED_KEYWORDS[old]: custom_objects.get(RENAMED_KEYWORDS[old], value) for old, value in values.items()}
+
+
 def check_model_file(
     path: Any, algorithm: str, kwargs: dict[str, Any], custom_objects: dict[str, Any] | None
-) -> tuple[Any, dict[str, Any], dict[str, Any], dict[str, Any]]:
+) -> tuple[Any, dict[str, Any], dict[str, Any], dict[str, Any], dict[str, Any]]:
     """Checks of ``BaseES.load`` before SB3 reads the file: who saved it, its format, the keyword arguments.
 
     :param path: path or readable file object
     :param algorithm: name of the loading class
-    :param kwargs: the keyword arguments given to ``load`` (checked as in the constructor)
+    :param kwargs: the keyword arguments given to ``load`` (checked as in the constructor), new names only
     :param custom_objects: SB3's ``custom_objects``
-    :return: the resolved path, the strategy state, the other JSON values, and ``custom_objects`` with the
-        runtime settings of an older file replaced by their defaults (never unpickled)
+    :return: the resolved path, the strategy state, the other JSON values, ``custom_objects`` with the
+        runtime settings of an older file replaced by their defaults (never unpickled), and the keyword arguments
+        for SB3's ``load``: ``kwargs`` plus the attributes an older file stores under a former name
+        (:func:`renamed_attributes`)
     """
     path = resolve_load_path(path)
     info = ArchiveInfo(path)
@@ -247,7 +270,7 @@ def check_model_file(
             stacklevel=3,
         )
     custom_objects = {**{k: kwargs.get(k, RUNTIME_SETTINGS[k]) for k in stored}, **(custom_objects or {})}
-    return path, state, meta, custom_objects
+    return path, state, meta, custom_objects, {**renamed_attributes(info.data, kwargs, custom_objects), **kwargs}
 
 
 class ESFileMixin:
@@ -255,7 +278,8 @@ class ESFileMixin:
     model's attributes plus the strategy state, see the module docstring.
 
     The file holds the attributes SB3 saves (every attribute but :meth:`_excluded_save_params`): their names are part
-    of the file format. The methods use the model's ``strategy``, ``_episode_rng``, ``policy``, ``num_timesteps`` and
+    of the file format (a file that stores an attribute under its former name, :data:`RENAMED_KEYWORDS`, loads it
+    under the new one, silently). The methods use the model's ``strategy``, ``_episode_rng``, ``policy``, ``num_timesteps`` and
     ``_generation_start`` (the running generation's start, set while ``learn`` runs one).
     """
 
@@ -349,6 +373,8 @@ class ESFileMixin:
         for them; rl-zoo3's ``-i`` passes the YAML values): otherwise a ValueError names the parameter.
         Runtime settings (``n_workers``, ``worker_backend``, ``env_factory``, ``ray_address``) are not in the
         file: pass them here to use them (a file of an older sb3-es that has them loads with a warning).
+        Keywords given under a former name (``restarts``) are renamed with a ``DeprecationWarning``; a file written
+        before a rename loads its value under the new name, without a warning.
 
         :param path: path (".zip" tried when missing) or file object
         :param env: new environment (must have the saved spaces)
@@ -359,8 +385,11 @@ class ESFileMixin:
         :param kwargs: attributes to change on the loaded model (checked as in the constructor)
         :return: the loaded model, strategy state included
         """
-        path, state, meta, custom_objects = check_model_file(path, cls.__name__, kwargs, custom_objects)
+        kwargs = rename_deprecated_keywords(kwargs, f"{cls.__name__}.load")
+        path, state, meta, custom_objects, kwargs = check_model_file(path, cls.__name__, kwargs, custom_objects)
         model = super().load(path, env, device, custom_objects, print_system_info, force_reset, **kwargs)  # type: ignore[misc]
+        for old in RENAMED_KEYWORDS:  # restored by SB3 from an older file, now under its new name
+            model.__dict__.pop(old, None)
         model._restore_strategy(state, meta)
         return model
 

@@ -438,7 +438,7 @@ class WorkerPoolMixin:
     worker_backend: str
     env_factory: Callable[[], gym.Env] | None
     ray_address: str | None
-    restarts: str | None
+    restart_regime: str | None
     clip_reward: float | None
     _episode_bound: int
     _worker_pool: Any
@@ -463,7 +463,7 @@ class WorkerPoolMixin:
                 clip_reward=self.clip_reward,
             )
             n_workers = self.n_workers
-            if self.restarts is None:  # more would get no candidate (restarts can grow the population)
+            if self.restart_regime is None:  # more would get no candidate (restarts can grow the population)
                 n_workers = min(n_workers, self.strategy.population_size)
             self._worker_pool = make_worker_pool(self.worker_backend, n_workers, spec, self.ray_address)
         return self._worker_pool

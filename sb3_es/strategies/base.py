@@ -323,7 +323,7 @@ class EvolutionStrategy:
                 f"{step:.3g} < {STEP_SIZE_COLLAPSE_RATIO:g} x sigma0 = {self.sigma0:g} (counted in "
                 "n_collapsed_generations). The candidates barely differ from the mean: the fitness carries no signal "
                 "at this scale (noise, a plateau) or the run has converged. On fitness without signal the covariance "
-                "update drifts C down (fastest in small dimensions); restarts='ipop' or 'bipop' end such a run (at "
+                "update drifts C down (fastest in small dimensions); restart_regime='ipop' or 'bipop' end such a run (at "
                 "min_step_size_ratio, 1e-12 by default)",
                 RuntimeWarning,
                 stacklevel=3,

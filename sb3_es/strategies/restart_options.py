@@ -83,7 +83,7 @@ def check_restart_options(regime: str, options: Mapping[str, Any] | None = None)
     :return: a new dict with every key of :data:`RESTART_OPTIONS`
     """
     if not isinstance(regime, str) or regime not in RESTART_REGIMES:
-        raise ValueError(f"restarts must be None or one of {RESTART_REGIMES}, got {regime!r}")
+        raise ValueError(f"regime must be one of {RESTART_REGIMES}, got {regime!r}")
     options = dict(options or {})
     unknown = sorted(set(options) - set(RESTART_OPTIONS))
     if unknown:
