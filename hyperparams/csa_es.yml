@@ -79,7 +79,7 @@ LunarLander-v3:
   normalize: "dict(norm_obs=True, norm_reward=False)"
 
 # Table stats: 2e6; Table hyper: sigma0 0.1, lambda_def = 48; 24 x 4 = 96 weights.
-# Training reward clipped to [-1, 1] per step (clip_reward, fitness only): the paper's text does not state it,
+# Training reward clipped to [-1, 1] per step (fitness_reward_clip, fitness only): the paper's text does not state it,
 # its code does; without it the -100 of a fall makes standing still the optimum (measured: -5 vs 228).
 BipedalWalker-v3:
   n_timesteps: !!float 2000000.0
@@ -88,7 +88,7 @@ BipedalWalker-v3:
   population_size: 48
   n_envs: 8
   normalize: "dict(norm_obs=True, norm_reward=False)"
-  clip_reward: 1.0
+  fitness_reward_clip: 1.0
 
 # MuJoCo. Table stats: 5e5; Table hyper: sigma0 0.1, lambda 4; 8 x 2 = 16 weights
 Swimmer-v4:

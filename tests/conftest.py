@@ -15,7 +15,10 @@ from stable_baselines3.common.vec_env import VecNormalize
 
 
 #: the algorithms' renamed keywords: (former name, name, a value that changes training, the other keywords it needs)
-RENAMED = [("restarts", "restart_regime", "ipop", {"restart_kwargs": {"stagnation_generations": 1}})]
+RENAMED = [
+    ("restarts", "restart_regime", "ipop", {"restart_kwargs": {"stagnation_generations": 1}}),
+    ("clip_reward", "fitness_reward_clip", 1.0, {}),
+]
 
 
 def normalized_env(env_id="Pendulum-v1", n_envs=2):

@@ -174,10 +174,10 @@ def test_alive_bonus_offset_changes_training_fitness_only():
     np.testing.assert_allclose(result.fitness(-1.0), [(5 + 12) / 2])
 
 
-def test_clip_reward_clips_training_fitness_only():
+def test_fitness_reward_clip_clips_training_fitness_only():
     # Pendulum pays -(theta^2 + 0.1 thdot^2 + 0.001 u^2) per step, up to -16.3: clipped to [-1, 1], a 200-step
     # episode's fitness is >= -200, while its true return (Monitor, ep_info_buffer) is not clipped
-    model = CSAES("LinearPolicy", "Pendulum-v1", population_size=4, clip_reward=1.0, seed=0)
+    model = CSAES("LinearPolicy", "Pendulum-v1", population_size=4, fitness_reward_clip=1.0, seed=0)
     model.learn(800)
     returns = [ep["r"] for ep in model.ep_info_buffer]
     assert model.strategy.generation == 1 and len(returns) == 4
@@ -356,8 +356,9 @@ def test_continuous_actions_stay_in_bounds():
         (dict(population_size=1), ValueError, "population_size"),
         (dict(n_eval_episodes=0), ValueError, "n_eval_episodes"),
         (dict(alive_bonus_offset="x"), TypeError, "alive_bonus_offset"),
-        (dict(clip_reward=0.0), ValueError, "clip_reward must be a finite float > 0 or None"),
-        (dict(clip_reward="1"), TypeError, "clip_reward"),
+        (dict(fitness_reward_clip=0.0), ValueError, "fitness_reward_clip must be a finite float > 0 or None"),
+        (dict(fitness_reward_clip="1"), TypeError, "fitness_reward_clip must be a float > 0 or None, got '1'"),
+        (dict(clip_reward=-1.0), ValueError, "fitness_reward_clip must be a finite float > 0 or None"),  # former name
         (dict(policy_kwargs=dict(net_arch=[-1])), ValueError, "net_arch"),
     ],
 )

@@ -73,10 +73,10 @@ def test_load_kwargs_for_the_strategy_must_agree_with_the_saved_state(tmp_path):
     assert model.population_size == model.strategy.population_size == 4
     assert model.sigma0 == model.strategy.sigma0 == 0.1
     assert model.n_eval_episodes == 2 and model.alive_bonus_offset == -1.0
-    with pytest.raises(ValueError, match="clip_reward"):
-        CSAES.load(tmp_path / "m", clip_reward=-1.0)
-    CSAES("LinearPolicy", "CartPole-v1", population_size=4, clip_reward=1.0).save(tmp_path / "c")
-    assert CSAES.load(tmp_path / "c").clip_reward == 1.0 and model.clip_reward is None
+    with pytest.raises(ValueError, match="fitness_reward_clip must be a finite float > 0"):
+        CSAES.load(tmp_path / "m", fitness_reward_clip=-1.0)
+    CSAES("LinearPolicy", "CartPole-v1", population_size=4, fitness_reward_clip=1.0).save(tmp_path / "c")
+    assert CSAES.load(tmp_path / "c").fitness_reward_clip == 1.0 and model.fitness_reward_clip is None
     # "default" resolves to the saved strategy's lambda (4 + floor(3 ln 8) = 10)
     CSAES("LinearPolicy", "CartPole-v1", seed=0).save(tmp_path / "d")
     assert CSAES.load(tmp_path / "d", population_size=10).strategy.population_size == 10
@@ -346,6 +346,46 @@ def test_committed_fixtures_still_load(version):
         np.testing.assert_array_equal(model.strategy.ask(), expected["next_ask"])
     assert model.strategy.n_collapsed_generations == 0  # a counter these files were written without
     np.testing.assert_array_equal(model.policy.get_flat_parameters(), model.strategy.mean.astype(np.float32))
+
+
+@pytest.mark.skipif(int(np.__version__.split(".")[0]) < 2, reason="the fixture was pickled under numpy 2, which numpy 1.x "
+                    "cannot unpickle (no numpy._core.numeric); CI's oldest-versions env has numpy 1.x")
+def test_a_file_saved_under_the_former_keyword_names_loads_them_under_the_new_ones(tmp_path):
+    """tests/data/csaes_pendulum_restarts_clip_reward.zip was written by sb3-es before the renames (commit 6e9cd8b):
+    ``CSAES("LinearPolicy", "Pendulum-v1", population_size=4, seed=0, restarts="ipop",
+    restart_kwargs=dict(stagnation_generations=1), clip_reward=1.0).learn(4000)``; its data stores ``restarts`` and
+    ``clip_reward``. The .expected.npz holds what that code's load + ``learn(1600, reset_num_timesteps=False)`` gave.
+    The file loads silently with both values under the new names and trains on as before the renames, and as a
+    model made with the new names; saved again, it stores the new names only."""
+    path = DATA / "csaes_pendulum_restarts_clip_reward.zip"
+    stored = json.loads(zipfile.ZipFile(path).read("data"))
+    assert (stored["restarts"], stored["clip_reward"]) == ("ipop", 1.0) and "restart_regime" not in stored
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # no DeprecationWarning (nor any other) for a file the user cannot change
+        model = CSAES.load(path, env=make_vec_env("Pendulum-v1", n_envs=1))
+    assert (model.restart_regime, model.fitness_reward_clip) == ("ipop", 1.0)
+    assert "restarts" not in vars(model) and "clip_reward" not in vars(model)
+    assert model.strategy.regime == "ipop" and model.strategy.restarts == 1
+    model.learn(1600, reset_num_timesteps=False)
+    with np.load(DATA / "csaes_pendulum_restarts_clip_reward.expected.npz") as expected:
+        assert model.num_timesteps == expected["num_timesteps"] and model.strategy.generation == expected["generation"]
+        assert model.strategy.restarts == expected["restarts"] and model.strategy.sigma == expected["sigma"]
+        np.testing.assert_array_equal(model.strategy.mean, expected["mean"])
+        assert model.best_fitness == expected["best_fitness"] >= -200  # a clipped fitness (Pendulum's steps pay to -16)
+    reference = CSAES("LinearPolicy", "Pendulum-v1", population_size=4, seed=0, restart_regime="ipop",
+                      restart_kwargs=dict(stagnation_generations=1), fitness_reward_clip=1.0)  # fmt: skip
+    reference.learn(4000)
+    reference.learn(1600, reset_num_timesteps=False)
+    assert_same_training(model, reference)
+    # what load() is given wins over the file, under the new name (and under the former one, with a warning)
+    assert CSAES.load(path, fitness_reward_clip=2.0).fitness_reward_clip == 2.0
+    with pytest.warns(DeprecationWarning, match="CSAES.load: clip_reward is deprecated"):
+        assert CSAES.load(path, clip_reward=3.0).fitness_reward_clip == 3.0
+    assert CSAES.load(path, custom_objects={"clip_reward": 4.0}).fitness_reward_clip == 4.0
+    model.save(tmp_path / "again")
+    saved = json.loads(zipfile.ZipFile(tmp_path / "again.zip").read("data"))
+    assert (saved["restart_regime"], saved["fitness_reward_clip"]) == ("ipop", 1.0)
+    assert "restarts" not in saved and "clip_reward" not in saved
 
 
 def test_checkpoint_of_a_restarting_strategy_resumes_exactly(tmp_path):

@@ -33,11 +33,11 @@ def test_same_result_with_one_or_two_workers(algo):
     np.testing.assert_array_equal(a[4], b[4])
 
 
-def test_clip_reward_same_fitness_with_one_or_two_workers():
+def test_fitness_reward_clip_same_fitness_with_one_or_two_workers():
     fitness = []
     for n_workers in (1, 2):
         model = CSAES("LinearPolicy", normalized_env(n_envs=3), population_size=6, seed=3, n_workers=n_workers,
-                      clip_reward=1.0)  # fmt: skip
+                      fitness_reward_clip=1.0)  # fmt: skip
         model.learn(1200)  # one generation of 200-step episodes
         fitness.append(model._last_fitness)
     np.testing.assert_array_equal(fitness[0], fitness[1])

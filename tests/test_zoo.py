@@ -379,7 +379,8 @@ def test_paper_budgets_and_offsets():
     assert "alive_bonus_offset" not in params["HalfCheetah-v4"]
     for algo in ("csa_es", "sep_cma_es", "cma_es"):  # the paper's code clips BipedalWalker's training reward
         entries = yaml.safe_load((HYPERPARAMS / f"{algo}.yml").read_text())
-        assert entries["BipedalWalker-v3"]["clip_reward"] == 1.0 and "clip_reward" not in entries["Walker2d-v4"]
+        assert entries["BipedalWalker-v3"]["fitness_reward_clip"] == 1.0
+        assert "fitness_reward_clip" not in entries["Walker2d-v4"]
     assert params["ALE/Pong-v5"]["env_kwargs"] == {"obs_type": "ram", "frameskip": 4, "repeat_action_probability": 0.0}
 
 

@@ -71,10 +71,11 @@ class BaseES(
     :param alive_bonus_offset: added to the reward of every step for the *training fitness only*
         (e.g. -1 on Hopper/Walker2d/Ant and -5 on Humanoid removes the healthy bonus, as in ARS and
         the paper); logged returns and evaluations use the true return
-    :param clip_reward: clip the reward of every step to [-clip_reward, clip_reward] in the *training fitness
-        only* (before ``alive_bonus_offset``); None (default): no clipping. The paper's code uses 1.0 on
-        BipedalWalker-v3, where the -100 of a fall otherwise makes standing still the optimum the ES finds;
-        logged returns and evaluations use the true return
+    :param fitness_reward_clip: clip the reward of every step to [-fitness_reward_clip, fitness_reward_clip] in the
+        *training fitness only* (before ``alive_bonus_offset``); None (default): no clipping. The paper's code uses 1.0
+        on BipedalWalker-v3, where the -100 of a fall otherwise makes standing still the optimum the ES finds;
+        logged returns and evaluations use the true return (unlike VecNormalize's ``clip_reward``, a bound on the
+        normalized reward). Formerly ``clip_reward``: that name is still accepted, with a ``DeprecationWarning``
     :param policy_kwargs: keyword arguments for the policy (``net_arch``, ``bias``, ...)
     :param stats_window_size: window for the rollout logging averages (episodes)
     :param tensorboard_log: the log location for tensorboard (if None, no logging)
@@ -110,6 +111,7 @@ class BaseES(
     policy: LinearPolicy
     strategy: EvolutionStrategy | RestartStrategy
     restarts = renamed_attribute("restarts")
+    clip_reward = renamed_attribute("clip_reward")
 
     @accept_renamed_keywords
     def __init__(
@@ -120,7 +122,7 @@ class BaseES(
         population_size: int | str = "default",
         n_eval_episodes: int = 1,
         alive_bonus_offset: float = 0.0,
-        clip_reward: float | None = None,
+        fitness_reward_clip: float | None = None,
         policy_kwargs: dict[str, Any] | None = None,
         stats_window_size: int = 100,
         tensorboard_log: str | None = None,
@@ -142,7 +144,7 @@ class BaseES(
             population_size=population_size,
             n_eval_episodes=n_eval_episodes,
             alive_bonus_offset=alive_bonus_offset,
-            clip_reward=clip_reward,
+            fitness_reward_clip=fitness_reward_clip,
             n_workers=n_workers,
             worker_backend=worker_backend,
             env_factory=env_factory,
@@ -166,7 +168,7 @@ class BaseES(
         self.population_size = population_size
         self.n_eval_episodes = int(n_eval_episodes)
         self.alive_bonus_offset = float(alive_bonus_offset)
-        self.clip_reward = None if clip_reward is None else float(clip_reward)
+        self.fitness_reward_clip = None if fitness_reward_clip is None else float(fitness_reward_clip)
         self.n_workers = int(n_workers)
         self.worker_backend = worker_backend
         self.env_factory = env_factory
@@ -321,7 +323,7 @@ class BaseES(
         else:
             result = evaluate_candidates(
                 self.env, self.policy, candidates, task_seeds, steps.vec_step, max_episode_steps=self._episode_bound,
-                clip_reward=self.clip_reward,
+                fitness_reward_clip=self.fitness_reward_clip,
             )  # fmt: skip
             steps.finish(result.completed)
         callback.on_rollout_end()

@@ -46,7 +46,7 @@ class RolloutResult:
     :param final_infos: per task the info dict of its last step, with ``terminal_observation`` and
         ``TimeLimit.truncated`` as SB3's VecEnvs add them (only with ``record_episodes``)
     :param clipped_returns: (n_candidates, n_episodes) episode sums of the rewards clipped to
-        [-clip_reward, clip_reward] (only with ``clip_reward``)
+        [-fitness_reward_clip, fitness_reward_clip] (only with ``fitness_reward_clip``)
     """
 
     returns: np.ndarray
@@ -142,7 +142,7 @@ def evaluate_candidates(
     step_hook: StepHook | None = None,
     record_episodes: bool = False,
     max_episode_steps: int | None = None,
-    clip_reward: float | None = None,
+    fitness_reward_clip: float | None = None,
 ) -> RolloutResult:
     """Run one episode per entry of ``task_seeds`` (shape (n_candidates, n_episodes)) for every candidate.
 
@@ -158,7 +158,7 @@ def evaluate_candidates(
     :param record_episodes: also return every task's first observation and last info dict
     :param max_episode_steps: an episode that has not ended after this many steps is truncated (as by a
         TimeLimit; its last observation is not counted in the moments); None: no bound but the env's own
-    :param clip_reward: also sum every episode's rewards clipped to [-clip_reward, clip_reward]
+    :param fitness_reward_clip: also sum every episode's rewards clipped to [-fitness_reward_clip, fitness_reward_clip]
         (``clipped_returns``); None: not
     :return: returns, lengths and observation moments per task
     """
@@ -173,7 +173,7 @@ def evaluate_candidates(
     n_tasks, n_envs = n_candidates * n_episodes, env.num_envs
     flat_seeds = task_seeds.reshape(-1)
     returns = np.zeros(n_tasks)
-    clipped = _ClippedReturns(clip_reward, n_envs, n_tasks)
+    clipped = _ClippedReturns(fitness_reward_clip, n_envs, n_tasks)
     lengths = np.zeros(n_tasks, dtype=np.int64)
     obs_dim = int(np.prod(vec_normalize.observation_space.shape)) if track else 0  # type: ignore[union-attr]
     sums = np.zeros((n_tasks, obs_dim)) if track else None

@@ -31,10 +31,12 @@ RUNTIME_SETTINGS: dict[str, Any] = {"n_workers": 1, "worker_backend": "process",
 #: keywords of the algorithms that were renamed, former name -> name: the former one is still accepted (with a
 #: ``DeprecationWarning``) by the constructor, ``load``, rl-zoo3's hyperparameters and stored optuna trials, and a
 #: model file that stores it loads it under the new name
-RENAMED_KEYWORDS: dict[str, str] = {"restarts": "restart_regime"}
+RENAMED_KEYWORDS: dict[str, str] = {"restarts": "restart_regime", "clip_reward": "fitness_reward_clip"}
 #: why each keyword was renamed (the end of its deprecation message)
 _RENAMED_BECAUSE = {
     "restarts": "it names the regime, while RestartStrategy.restarts and pycma's restarts are counts",
+    "clip_reward": "it clips the raw reward in the training fitness only, while VecNormalize's clip_reward bounds the "
+    "normalized reward",
 }
 
 _Init = TypeVar("_Init", bound=Callable[..., None])
@@ -126,7 +128,7 @@ def check_hyperparameters(**values: Any) -> None:
     """Raise a ValueError/TypeError naming the first bad hyperparameter among those given (others are not checked).
 
     :param values: any of ``sigma0``, ``population_size``, ``n_eval_episodes``, ``alive_bonus_offset``,
-        ``clip_reward``, ``n_workers``, ``worker_backend``, ``env_factory``
+        ``fitness_reward_clip``, ``n_workers``, ``worker_backend``, ``env_factory``
     """
     if "sigma0" in values:
         sigma0 = values["sigma0"]
@@ -140,8 +142,8 @@ def check_hyperparameters(**values: Any) -> None:
             raise ValueError(f"n_eval_episodes must be an int >= 1, got {n!r}")
     if "alive_bonus_offset" in values:
         _check_real("alive_bonus_offset", values["alive_bonus_offset"], "a float", "finite", math.isfinite)
-    if values.get("clip_reward") is not None:
-        _check_real("clip_reward", values["clip_reward"], "a float > 0 or None", "a finite float > 0 or None",
+    if values.get("fitness_reward_clip") is not None:
+        _check_real("fitness_reward_clip", values["fitness_reward_clip"], "a float > 0 or None", "a finite float > 0 or None",
                     lambda x: math.isfinite(x) and x > 0)  # fmt: skip
     if "n_workers" in values:
         n = values["n_workers"]

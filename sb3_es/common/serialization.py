@@ -373,8 +373,8 @@ class ESFileMixin:
         for them; rl-zoo3's ``-i`` passes the YAML values): otherwise a ValueError names the parameter.
         Runtime settings (``n_workers``, ``worker_backend``, ``env_factory``, ``ray_address``) are not in the
         file: pass them here to use them (a file of an older sb3-es that has them loads with a warning).
-        Keywords given under a former name (``restarts``) are renamed with a ``DeprecationWarning``; a file written
-        before a rename loads its value under the new name, without a warning.
+        Keywords given under a former name (``restarts``, ``clip_reward``) are renamed with a ``DeprecationWarning``;
+        a file written before a rename loads its value under the new name, without a warning.
 
         :param path: path (".zip" tried when missing) or file object
         :param env: new environment (must have the saved spaces)

@@ -135,7 +135,7 @@ class WorkerSpec:
     policy_kwargs: dict[str, Any]
     wrappers: list[tuple[str, dict[str, Any]]]  # VecEnv wrappers to rebuild (ObsChain.worker_wrappers)
     max_episode_steps: int | None = None  # episode bound (see evaluate_candidates)
-    clip_reward: float | None = None  # training-fitness reward clip (see evaluate_candidates)
+    fitness_reward_clip: float | None = None  # training-fitness reward clip (see evaluate_candidates)
 
 
 class WorkerState:
@@ -152,7 +152,7 @@ class WorkerState:
         source = "the env rebuilt from the gymnasium spec" if isinstance(spec.env_factory, SpecEnvFactory) else "env_factory"
         check_env_spaces(self.env, self.policy.observation_space, self.policy.action_space, source)
         self.max_episode_steps = spec.max_episode_steps
-        self.clip_reward = spec.clip_reward
+        self.fitness_reward_clip = spec.fitness_reward_clip
 
     def evaluate(self, candidates: np.ndarray, task_seeds: np.ndarray, obs_rms: tuple | None) -> tuple:
         """Evaluate a chunk of candidates on this worker's envs, with the given observation statistics.
@@ -169,7 +169,7 @@ class WorkerState:
             rms.mean, rms.var, rms.count = obs_rms
         result = evaluate_candidates(
             self.env, self.policy, candidates, task_seeds, record_episodes=True, max_episode_steps=self.max_episode_steps,
-            clip_reward=self.clip_reward,
+            fitness_reward_clip=self.fitness_reward_clip,
         )  # fmt: skip
         return result.returns, result.lengths, result.obs_moments, result.first_obs, result.final_infos, result.clipped_returns
 
@@ -439,7 +439,7 @@ class WorkerPoolMixin:
     env_factory: Callable[[], gym.Env] | None
     ray_address: str | None
     restart_regime: str | None
-    clip_reward: float | None
+    fitness_reward_clip: float | None
     _episode_bound: int
     _worker_pool: Any
 
@@ -460,7 +460,7 @@ class WorkerPoolMixin:
                 policy_kwargs=self.policy._get_constructor_parameters(),
                 wrappers=ObsChain(self.env).worker_wrappers(),
                 max_episode_steps=self._episode_bound,
-                clip_reward=self.clip_reward,
+                fitness_reward_clip=self.fitness_reward_clip,
             )
             n_workers = self.n_workers
             if self.restart_regime is None:  # more would get no candidate (restarts can grow the population)
