@@ -36,7 +36,7 @@ def _time_limit(env: gym.Env) -> int | None:
     return None
 
 
-def local_slots(env: VecEnv) -> list[gym.Env] | None:
+def _local_slots(env: VecEnv) -> list[gym.Env] | None:
     """The gymnasium envs of the slots when they live in this process (DummyVecEnv), else None.
 
     Other VecEnvs (SubprocVecEnv, ...) are not queried: an attribute their envs cannot send back
@@ -53,11 +53,11 @@ def env_step_limit(env: VecEnv) -> int | None:
     """The smallest ``max_episode_steps`` of the TimeLimit wrappers of the env's slots, or None.
 
     None also when a single slot has no TimeLimit, and when the slots do not live in this process
-    (:func:`local_slots`).
+    (``_local_slots``).
 
     :param env: a VecEnv, VecEnv wrappers (VecNormalize, ...) allowed on top
     """
-    slots = local_slots(env)
+    slots = _local_slots(env)
     if not slots:
         return None
     limits = [_time_limit(slot) for slot in slots]
@@ -80,7 +80,7 @@ def episode_step_bound(env: VecEnv, max_episode_steps: int | None, owner: str) -
         return max_episode_steps if own is None else min(own, max_episode_steps)
     if own is not None:
         return own
-    if local_slots(env) is None:
+    if _local_slots(env) is None:
         return DEFAULT_MAX_EPISODE_STEPS
     warnings.warn(
         f"The training env has no TimeLimit: every episode is truncated after max_episode_steps="

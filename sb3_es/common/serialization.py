@@ -84,7 +84,7 @@ def resolve_save_path(path: Any) -> Any:
     return p
 
 
-def resolve_load_path(path: Any) -> Any:
+def _resolve_load_path(path: Any) -> Any:
     """The path SB3 would read (".zip" tried when the path does not exist); file objects unchanged.
 
     :param path: str, ``pathlib.Path`` or a file object (returned as is)
@@ -247,7 +247,7 @@ def check_model_file(
         for SB3's ``load``: ``kwargs`` plus the attributes an older file stores under a former name
         (:func:`renamed_attributes`)
     """
-    path = resolve_load_path(path)
+    path = _resolve_load_path(path)
     info = ArchiveInfo(path)
     if not info.is_es:
         raise ValueError(

@@ -67,7 +67,7 @@ class SpecEnvFactory:
     def __call__(self) -> gym.Env:
         return gym.make(self.spec)
 
-    def warn_if_env_differs(self, envs: list[gym.Env]) -> None:
+    def _warn_if_env_differs(self, envs: list[gym.Env]) -> None:
         """Warn when the training env objects differ from a fresh build (changed after ``gym.make``).
 
         :param envs: the gymnasium envs of the training VecEnv's slots (a DummyVecEnv's ``envs``); one warning at most
@@ -109,7 +109,7 @@ def make_env_factory(env: Any, env_factory: Callable[[], gym.Env] | None) -> Cal
         )
     factory = SpecEnvFactory(spec)
     if hasattr(base, "envs"):  # the env objects are in this process (DummyVecEnv): compare them to a fresh build
-        factory.warn_if_env_differs(base.envs)
+        factory._warn_if_env_differs(base.envs)
     return factory
 
 
@@ -408,7 +408,7 @@ def _close_parent_end(conn: Connection) -> None:
         conn.close()
 
 
-def make_worker_pool(backend: str, n_workers: int, spec: WorkerSpec, address: str | None = None) -> Any:
+def _make_worker_pool(backend: str, n_workers: int, spec: WorkerSpec, address: str | None = None) -> Any:
     """Create the pool for ``worker_backend`` ("process" or "ray").
 
     :param backend: ``"process"`` (:class:`ProcessWorkerPool`) or ``"ray"`` (:class:`~sb3_es.common.ray_pool.RayWorkerPool`)
@@ -465,7 +465,7 @@ class WorkerPoolMixin:
             n_workers = self.n_workers
             if self.restart_regime is None:  # more would get no candidate (restarts can grow the population)
                 n_workers = min(n_workers, self.strategy.population_size)
-            self._worker_pool = make_worker_pool(self.worker_backend, n_workers, spec, self.ray_address)
+            self._worker_pool = _make_worker_pool(self.worker_backend, n_workers, spec, self.ray_address)
         return self._worker_pool
 
     def close_workers(self) -> None:

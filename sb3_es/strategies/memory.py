@@ -98,7 +98,7 @@ def available_memory_bytes() -> int | None:
     return min(available, headroom)
 
 
-def gigabytes(nbytes: float) -> str:
+def _gigabytes(nbytes: float) -> str:
     """``nbytes`` as decimal gigabytes for messages, e.g. "2.29 GB", "2,240.05 GB", "0.0124 GB".
 
     :param nbytes: a number of bytes
@@ -118,12 +118,12 @@ def check_memory(what: str, peak: int, advice: str, stacklevel: int = 2) -> None
     available = available_memory_bytes()
     if available is None:
         return
-    message = f"{what} needs an estimated {gigabytes(peak)} of memory at its peak"
+    message = f"{what} needs an estimated {_gigabytes(peak)} of memory at its peak"
     if peak > available:
-        raise ValueError(f"{message}, more than the {gigabytes(available)} available: {advice}")
+        raise ValueError(f"{message}, more than the {_gigabytes(available)} available: {advice}")
     if peak > WARN_SHARE * available:
         warnings.warn(
-            f"{message}, {peak / available:.0%} of the {gigabytes(available)} available: {advice}",
+            f"{message}, {peak / available:.0%} of the {_gigabytes(available)} available: {advice}",
             UserWarning,
             stacklevel=stacklevel + 1,
         )
