@@ -105,15 +105,15 @@ def renamed_attribute(old: str) -> property:
     new = RENAMED_KEYWORDS[old]
     message = f"{old} is deprecated, use {new} (the same values): {_RENAMED_BECAUSE[old]}"
 
-    def get(self: Any) -> Any:
+    def get_new(self: Any) -> Any:
         warnings.warn(message, DeprecationWarning, stacklevel=2)
         return getattr(self, new)
 
-    def set(self: Any, value: Any) -> None:
+    def set_new(self: Any, value: Any) -> None:
         warnings.warn(message, DeprecationWarning, stacklevel=2)
         setattr(self, new, value)
 
-    return property(get, set, doc=f"Deprecated: the former name of ``{new}`` (reading or setting it warns).")
+    return property(get_new, set_new, doc=f"Deprecated: the former name of ``{new}`` (reading or setting it warns).")
 
 
 def _check_real(name: str, value: Any, kind: str, allowed: str, valid: Callable[[float], bool]) -> None:
