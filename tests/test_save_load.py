@@ -73,10 +73,10 @@ def test_load_kwargs_for_the_strategy_must_agree_with_the_saved_state(tmp_path):
     assert model.population_size == model.strategy.population_size == 4
     assert model.sigma0 == model.strategy.sigma0 == 0.1
     assert model.n_eval_episodes == 2 and model.alive_bonus_offset == -1.0
-    with pytest.raises(ValueError, match="clip_reward"):
-        CSAES.load(tmp_path / "m", clip_reward=-1.0)
-    CSAES("LinearPolicy", "CartPole-v1", population_size=4, clip_reward=1.0).save(tmp_path / "c")
-    assert CSAES.load(tmp_path / "c").clip_reward == 1.0 and model.clip_reward is None
+    with pytest.raises(ValueError, match="fitness_reward_clip must be a finite float > 0"):
+        CSAES.load(tmp_path / "m", fitness_reward_clip=-1.0)
+    CSAES("LinearPolicy", "CartPole-v1", population_size=4, fitness_reward_clip=1.0).save(tmp_path / "c")
+    assert CSAES.load(tmp_path / "c").fitness_reward_clip == 1.0 and model.fitness_reward_clip is None
     # "default" resolves to the saved strategy's lambda (4 + floor(3 ln 8) = 10)
     CSAES("LinearPolicy", "CartPole-v1", seed=0).save(tmp_path / "d")
     assert CSAES.load(tmp_path / "d", population_size=10).strategy.population_size == 10
@@ -348,9 +348,28 @@ def test_committed_fixture_still_loads():
     np.testing.assert_array_equal(model.policy.get_flat_parameters(), model.strategy.mean.astype(np.float32))
 
 
+def test_a_file_stores_the_new_keyword_names_and_load_renames_the_former_ones(tmp_path):
+    """A saved model stores ``restart_regime`` and ``fitness_reward_clip``; ``load`` given a former name renames it
+    with a DeprecationWarning (files of the development versions before the renames are refused by their format)."""
+    model = CSAES("LinearPolicy", "Pendulum-v1", population_size=4, seed=0, restart_regime="ipop",
+                  restart_kwargs=dict(stagnation_generations=1), fitness_reward_clip=1.0)  # fmt: skip
+    model.learn(400)
+    model.save(tmp_path / "m")
+    saved = json.loads(zipfile.ZipFile(tmp_path / "m.zip").read("data"))
+    assert (saved["restart_regime"], saved["fitness_reward_clip"]) == ("ipop", 1.0)
+    assert "restarts" not in saved and "clip_reward" not in saved
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        loaded = CSAES.load(tmp_path / "m")
+    assert (loaded.restart_regime, loaded.fitness_reward_clip) == ("ipop", 1.0)
+    assert CSAES.load(tmp_path / "m", fitness_reward_clip=2.0).fitness_reward_clip == 2.0
+    with pytest.warns(DeprecationWarning, match="CSAES.load: clip_reward is deprecated"):
+        assert CSAES.load(tmp_path / "m", clip_reward=3.0).fitness_reward_clip == 3.0
+
+
 def test_checkpoint_of_a_restarting_strategy_resumes_exactly(tmp_path):
     """IPOP restarts (the population grows): a checkpoint inside a generation after a restart resumes exactly."""
-    kwargs = dict(population_size=4, seed=1, restarts="ipop", restart_kwargs=dict(stagnation_generations=1))
+    kwargs = dict(population_size=4, seed=1, restart_regime="ipop", restart_kwargs=dict(stagnation_generations=1))
     total = 4000
     reference = CSAES("LinearPolicy", normalized_env(), **kwargs)
     checkpoint = CheckpointCallback(save_freq=150, save_path=str(tmp_path), name_prefix="es", save_vecnormalize=True)

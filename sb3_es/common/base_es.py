@@ -31,9 +31,11 @@ from sb3_es.common.env_checks import DEFAULT_MAX_EPISODE_STEPS, episode_step_bou
 from sb3_es.common.evaluation import check_vec_env, evaluate_candidates
 from sb3_es.common.generation import Generation, GenerationGuardMixin, GenerationStart
 from sb3_es.common.hyperparameters import (
+    accept_renamed_keywords,
     check_hyperparameters,
-    check_restarts,
+    check_restart_regime,
     checked_max_episode_steps,
+    renamed_attribute,
     strategy_restart_options,
     warn_population_and_workers,
     warn_unusual_hyperparameters,
@@ -67,10 +69,11 @@ class BaseES(
     :param alive_bonus_offset: added to the reward of every step for the *training fitness only*
         (e.g. -1 on Hopper/Walker2d/Ant and -5 on Humanoid removes the healthy bonus, as in ARS and
         the paper); logged returns and evaluations use the true return
-    :param clip_reward: clip the reward of every step to [-clip_reward, clip_reward] in the *training fitness
-        only* (before ``alive_bonus_offset``); None (default): no clipping. The paper's code uses 1.0 on
-        BipedalWalker-v3, where the -100 of a fall otherwise makes standing still the optimum the ES finds;
-        logged returns and evaluations use the true return
+    :param fitness_reward_clip: clip the reward of every step to [-fitness_reward_clip, fitness_reward_clip] in the
+        *training fitness only* (before ``alive_bonus_offset``); None (default): no clipping. The paper's code uses 1.0
+        on BipedalWalker-v3, where the -100 of a fall otherwise makes standing still the optimum the ES finds;
+        logged returns and evaluations use the true return (unlike VecNormalize's ``clip_reward``, a bound on the
+        normalized reward). Formerly ``clip_reward``: that name is still accepted, with a ``DeprecationWarning``
     :param policy_kwargs: keyword arguments for the policy (``net_arch``, ``bias``, ...)
     :param stats_window_size: window for the rollout logging averages (episodes)
     :param tensorboard_log: the log location for tensorboard (if None, no logging)
@@ -86,13 +89,14 @@ class BaseES(
     :param ray_address: address of an existing Ray cluster (overrides ``$RAY_ADDRESS``).
         ``n_workers``, ``worker_backend``, ``env_factory`` and ``ray_address`` are runtime settings: ``save``
         does not store them; pass them to ``load`` again
-    :param restarts: None (one run, the paper's setting), ``"ipop"`` (restart with a doubled population
+    :param restart_regime: None (one run, the paper's setting), ``"ipop"`` (restart with a doubled population
         when a run stagnates, Auger & Hansen 2005) or ``"bipop"`` (Hansen 2009), see
-        :class:`~sb3_es.strategies.RestartStrategy`
+        :class:`~sb3_es.strategies.RestartStrategy` (whose ``restarts`` counts the restarts so far). Formerly
+        ``restarts``: that name is still accepted, with a ``DeprecationWarning``
     :param restart_kwargs: options of the restarts (``restart_from``, ``max_restarts``,
         ``stagnation_generations``, ... see :data:`~sb3_es.strategies.RESTART_OPTIONS`), with ``target_return``
         (no restart once a candidate's training fitness reached it, e.g. 500 on CartPole) in place of the
-        strategy's ``target_fitness``; only with ``restarts``
+        strategy's ``target_fitness``; only with ``restart_regime``
     :param max_episode_steps: truncate every episode after this many steps (as a TimeLimit would), in addition
         to the env's own TimeLimit; None (default): the env's TimeLimit, and for an env without one
         ``DEFAULT_MAX_EPISODE_STEPS`` (100000) with a warning, so that ``learn`` always returns
@@ -104,7 +108,10 @@ class BaseES(
     strategy_class: ClassVar[type[EvolutionStrategy]]
     policy: LinearPolicy
     strategy: EvolutionStrategy | RestartStrategy
+    restarts = renamed_attribute("restarts")
+    clip_reward = renamed_attribute("clip_reward")
 
+    @accept_renamed_keywords
     def __init__(
         self,
         policy: str | type[LinearPolicy],
@@ -113,7 +120,7 @@ class BaseES(
         population_size: int | str = "default",
         n_eval_episodes: int = 1,
         alive_bonus_offset: float = 0.0,
-        clip_reward: float | None = None,
+        fitness_reward_clip: float | None = None,
         policy_kwargs: dict[str, Any] | None = None,
         stats_window_size: int = 100,
         tensorboard_log: str | None = None,
@@ -124,7 +131,7 @@ class BaseES(
         worker_backend: str = "process",
         env_factory: Callable[[], gym.Env] | None = None,
         ray_address: str | None = None,
-        restarts: str | None = None,
+        restart_regime: str | None = None,
         restart_kwargs: dict[str, Any] | None = None,
         max_episode_steps: int | None = None,
         _init_setup_model: bool = True,
@@ -135,12 +142,12 @@ class BaseES(
             population_size=population_size,
             n_eval_episodes=n_eval_episodes,
             alive_bonus_offset=alive_bonus_offset,
-            clip_reward=clip_reward,
+            fitness_reward_clip=fitness_reward_clip,
             n_workers=n_workers,
             worker_backend=worker_backend,
             env_factory=env_factory,
         )
-        check_restarts(restarts, restart_kwargs)
+        check_restart_regime(restart_regime, restart_kwargs)
         warn_unusual_hyperparameters(sigma0, n_eval_episodes)
         max_episode_steps = checked_max_episode_steps(max_episode_steps)
         super().__init__(
@@ -159,12 +166,12 @@ class BaseES(
         self.population_size = population_size
         self.n_eval_episodes = int(n_eval_episodes)
         self.alive_bonus_offset = float(alive_bonus_offset)
-        self.clip_reward = None if clip_reward is None else float(clip_reward)
+        self.fitness_reward_clip = None if fitness_reward_clip is None else float(fitness_reward_clip)
         self.n_workers = int(n_workers)
         self.worker_backend = worker_backend
         self.env_factory = env_factory
         self.ray_address = ray_address
-        self.restarts = restarts
+        self.restart_regime = restart_regime
         self.restart_kwargs = dict(restart_kwargs or {})
         self.max_episode_steps = max_episode_steps
         #: episodes (cumulative) with a non-finite observation: kept out of VecNormalize, their candidate ranks worst
@@ -197,15 +204,15 @@ class BaseES(
             seed=int(strategy_seed.generate_state(1)[0]),
         )
         options = self._strategy_options()
-        if self.restarts is None:
+        if self.restart_regime is None:
             self.strategy = self.strategy_class(*strategy_args, **strategy_kwargs, **options)  # type: ignore[arg-type]
         else:  # the first run is the strategy above; RestartStrategy replaces it when it stagnates
             self.strategy = RestartStrategy(
-                self.strategy_class, *strategy_args, **strategy_kwargs, regime=self.restarts,
+                self.strategy_class, *strategy_args, **strategy_kwargs, regime=self.restart_regime,
                 **strategy_restart_options(self.restart_kwargs), strategy_options=options,
             )
         self._episode_rng = np.random.default_rng(episode_seed)
-        warn_population_and_workers(self.strategy.population_size, self.n_workers, self.restarts, self.worker_backend)
+        warn_population_and_workers(self.strategy.population_size, self.n_workers, self.restart_regime, self.worker_backend)
 
     def _strategy_options(self) -> dict[str, Any]:
         """Keywords for ``strategy_class`` besides the ES parameters (none here; see :class:`~sb3_es.CMAES`)."""
@@ -302,7 +309,7 @@ class BaseES(
         else:
             result = evaluate_candidates(
                 self.env, self.policy, candidates, task_seeds, steps.vec_step, max_episode_steps=self._episode_bound,
-                clip_reward=self.clip_reward,
+                fitness_reward_clip=self.fitness_reward_clip,
             )  # fmt: skip
             steps.finish(result.completed)
         callback.on_rollout_end()

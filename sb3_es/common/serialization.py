@@ -28,7 +28,12 @@ import torch as th
 from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.type_aliases import GymEnv, TensorDict
 
-from sb3_es.common.hyperparameters import RUNTIME_SETTINGS, check_hyperparameters, check_strategy_agrees
+from sb3_es.common.hyperparameters import (
+    RUNTIME_SETTINGS,
+    check_hyperparameters,
+    check_strategy_agrees,
+    rename_deprecated_keywords,
+)
 from sb3_es.common.sb3_compat import SAVED_DATA_MEMBER, pickled_class_name
 
 #: name of the zip member holding the strategy state next to SB3's own files
@@ -60,7 +65,7 @@ def resolve_save_path(path: Any) -> Any:
     return p
 
 
-def resolve_load_path(path: Any) -> Any:
+def _resolve_load_path(path: Any) -> Any:
     """The path SB3 would read (".zip" tried when the path does not exist); file objects unchanged.
 
     :param path: str, ``pathlib.Path`` or a file object (returned as is)
@@ -192,12 +197,12 @@ def check_model_file(
 
     :param path: path or readable file object
     :param algorithm: name of the loading class
-    :param kwargs: the keyword arguments given to ``load`` (checked as in the constructor)
+    :param kwargs: the keyword arguments given to ``load`` (checked as in the constructor), new names only
     :param custom_objects: SB3's ``custom_objects``
-    :return: the resolved path, the strategy state, the other JSON values, and ``custom_objects`` with the
-        runtime settings of an older file replaced by their defaults (never unpickled)
+    :return: the resolved path, the strategy state, the other JSON values, and ``custom_objects`` with the runtime
+        settings a file saved with ``save(include=...)`` stores replaced by their defaults (never unpickled)
     """
-    path = resolve_load_path(path)
+    path = _resolve_load_path(path)
     info = ArchiveInfo(path)
     if not info.is_es:
         raise ValueError(
@@ -323,6 +328,7 @@ class ESFileMixin:
         for them; rl-zoo3's ``-i`` passes the YAML values): otherwise a ValueError names the parameter.
         Runtime settings (``n_workers``, ``worker_backend``, ``env_factory``, ``ray_address``) are not in the
         file: pass them here to use them (a file saved with them, by ``save(include=...)``, loads with a warning).
+        Keywords given under a former name (``restarts``, ``clip_reward``) are renamed with a ``DeprecationWarning``.
 
         :param path: path (".zip" tried when missing) or file object
         :param env: new environment (must have the saved spaces)
@@ -333,6 +339,7 @@ class ESFileMixin:
         :param kwargs: attributes to change on the loaded model (checked as in the constructor)
         :return: the loaded model, strategy state included
         """
+        kwargs = rename_deprecated_keywords(kwargs, f"{cls.__name__}.load")
         path, state, meta, custom_objects = check_model_file(path, cls.__name__, kwargs, custom_objects)
         model = super().load(path, env, device, custom_objects, print_system_info, force_reset, **kwargs)  # type: ignore[misc]
         model._restore_strategy(state, meta)

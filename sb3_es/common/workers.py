@@ -67,7 +67,7 @@ class SpecEnvFactory:
     def __call__(self) -> gym.Env:
         return gym.make(self.spec)
 
-    def warn_if_env_differs(self, envs: list[gym.Env]) -> None:
+    def _warn_if_env_differs(self, envs: list[gym.Env]) -> None:
         """Warn when the training env objects differ from a fresh build (changed after ``gym.make``).
 
         :param envs: the gymnasium envs of the training VecEnv's slots (a DummyVecEnv's ``envs``); one warning at most
@@ -109,7 +109,7 @@ def make_env_factory(env: Any, env_factory: Callable[[], gym.Env] | None) -> Cal
         )
     factory = SpecEnvFactory(spec)
     if hasattr(base, "envs"):  # the env objects are in this process (DummyVecEnv): compare them to a fresh build
-        factory.warn_if_env_differs(base.envs)
+        factory._warn_if_env_differs(base.envs)
     return factory
 
 
@@ -135,7 +135,7 @@ class WorkerSpec:
     policy_kwargs: dict[str, Any]
     wrappers: list[tuple[str, dict[str, Any]]]  # VecEnv wrappers to rebuild (ObsChain.worker_wrappers)
     max_episode_steps: int | None = None  # episode bound (see evaluate_candidates)
-    clip_reward: float | None = None  # training-fitness reward clip (see evaluate_candidates)
+    fitness_reward_clip: float | None = None  # training-fitness reward clip (see evaluate_candidates)
 
 
 class WorkerState:
@@ -152,7 +152,7 @@ class WorkerState:
         source = "the env rebuilt from the gymnasium spec" if isinstance(spec.env_factory, SpecEnvFactory) else "env_factory"
         check_env_spaces(self.env, self.policy.observation_space, self.policy.action_space, source)
         self.max_episode_steps = spec.max_episode_steps
-        self.clip_reward = spec.clip_reward
+        self.fitness_reward_clip = spec.fitness_reward_clip
 
     def evaluate(self, candidates: np.ndarray, task_seeds: np.ndarray, obs_rms: tuple | None) -> tuple:
         """Evaluate a chunk of candidates on this worker's envs, with the given observation statistics.
@@ -169,7 +169,7 @@ class WorkerState:
             rms.mean, rms.var, rms.count = obs_rms
         result = evaluate_candidates(
             self.env, self.policy, candidates, task_seeds, record_episodes=True, max_episode_steps=self.max_episode_steps,
-            clip_reward=self.clip_reward,
+            fitness_reward_clip=self.fitness_reward_clip,
         )  # fmt: skip
         return result.returns, result.lengths, result.obs_moments, result.first_obs, result.final_infos, result.clipped_returns
 
@@ -408,7 +408,7 @@ def _close_parent_end(conn: Connection) -> None:
         conn.close()
 
 
-def make_worker_pool(backend: str, n_workers: int, spec: WorkerSpec, address: str | None = None) -> Any:
+def _make_worker_pool(backend: str, n_workers: int, spec: WorkerSpec, address: str | None = None) -> Any:
     """Create the pool for ``worker_backend`` ("process" or "ray").
 
     :param backend: ``"process"`` (:class:`ProcessWorkerPool`) or ``"ray"`` (:class:`~sb3_es.common.ray_pool.RayWorkerPool`)
@@ -438,8 +438,8 @@ class WorkerPoolMixin:
     worker_backend: str
     env_factory: Callable[[], gym.Env] | None
     ray_address: str | None
-    restarts: str | None
-    clip_reward: float | None
+    restart_regime: str | None
+    fitness_reward_clip: float | None
     _episode_bound: int
     _worker_pool: Any
 
@@ -460,12 +460,12 @@ class WorkerPoolMixin:
                 policy_kwargs=self.policy._get_constructor_parameters(),
                 wrappers=ObsChain(self.env).worker_wrappers(),
                 max_episode_steps=self._episode_bound,
-                clip_reward=self.clip_reward,
+                fitness_reward_clip=self.fitness_reward_clip,
             )
             n_workers = self.n_workers
-            if self.restarts is None:  # more would get no candidate (restarts can grow the population)
+            if self.restart_regime is None:  # more would get no candidate (restarts can grow the population)
                 n_workers = min(n_workers, self.strategy.population_size)
-            self._worker_pool = make_worker_pool(self.worker_backend, n_workers, spec, self.ray_address)
+            self._worker_pool = _make_worker_pool(self.worker_backend, n_workers, spec, self.ray_address)
         return self._worker_pool
 
     def close_workers(self) -> None:
