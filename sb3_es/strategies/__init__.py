@@ -10,7 +10,7 @@ from sb3_es.strategies.base import (
     paper_population_size,
     resolve_population_size,
 )
-from sb3_es.strategies.cma import CMAStrategy
+from sb3_es.strategies.cma import UPDATE_RULES, CMAStrategy
 from sb3_es.strategies.csa import CSAStrategy
 from sb3_es.strategies.restart import (
     RESTART_FROM,
@@ -37,6 +37,7 @@ __all__ = [
     "RESTART_REGIMES",
     "STEP_SIZE_COLLAPSE_RATIO",
     "STRATEGIES",
+    "UPDATE_RULES",
     "CMAStrategy",
     "CSAStrategy",
     "CovarianceAdaptation",

@@ -465,12 +465,21 @@ class CovarianceAdaptation(EvolutionStrategy):
         """Factor applied to c_1 and c_mu (1 for full C; Ros & Hansen 2008 use (n+2)/3 for diagonal C)."""
         return 1.0
 
+    def _rank_mu_offset(self) -> float:
+        """The 1/4 in the numerator of c_mu, tutorial eq. (58)."""
+        return 0.25
+
+    def _h_sigma_term_sign(self) -> float:
+        """+1: the decay of C adds c_1 delta(h_sigma) back (tutorial eq. (47) with Appendix A's delta)."""
+        return 1.0
+
     def _init_shape(self) -> None:
         n, mu_eff = self.n, self.mu_eff
         self.c_c = (4 + mu_eff / n) / (n + 4 + 2 * mu_eff / n)  # tutorial eq. (56)
         alpha_cov = 2.0  # tutorial eq. (57)
         c_1 = alpha_cov / ((n + 1.3) ** 2 + mu_eff)  # tutorial eq. (57)
-        c_mu = min(1 - c_1, alpha_cov * (0.25 + mu_eff + 1 / mu_eff - 2) / ((n + 2) ** 2 + alpha_cov * mu_eff / 2))  # eq. (58)
+        offset = self._rank_mu_offset()  # tutorial eq. (58):
+        c_mu = min(1 - c_1, alpha_cov * (offset + mu_eff + 1 / mu_eff - 2) / ((n + 2) ** 2 + alpha_cov * mu_eff / 2))
         factor = self._learning_rate_factor()
         self.c_1 = min(1.0, c_1 * factor)
         self.c_mu = min(1 - self.c_1, c_mu * factor)
@@ -484,7 +493,7 @@ class CovarianceAdaptation(EvolutionStrategy):
         c_c = self.c_c
         self.p_c = (1 - c_c) * self.p_c + h_sigma * math.sqrt(c_c * (2 - c_c) * self.mu_eff) * y_w  # tutorial eq. (45)
         delta_h = (1 - h_sigma) * c_c * (2 - c_c)  # delta(h_sigma), tutorial Appendix A
-        decay = 1 + self.c_1 * delta_h - self.c_1 - self.c_mu  # tutorial eq. (47), positive weights only
+        decay = 1 + self._h_sigma_term_sign() * self.c_1 * delta_h - self.c_1 - self.c_mu  # tutorial eq. (47), weights > 0
         vectors = np.vstack([self.p_c[None, :], y_sel])
         coefficients = np.concatenate([[self.c_1], self.c_mu * self.weights])
         self._update_covariance(decay, vectors, coefficients)

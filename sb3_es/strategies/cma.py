@@ -135,6 +135,10 @@ class DecompositionExecutor:
 #: the default executor: every decomposition at once, in the caller's thread
 SYNCHRONOUS = DecompositionExecutor()
 
+#: the covariance updates :class:`CMAStrategy` implements: ``"canonical"`` (Hansen's tutorial, arXiv:1604.00772, as
+#: pycma) and ``"paper"`` (the code of arXiv:2402.06912, see the class's ``update_rule``)
+UPDATE_RULES = ("canonical", "paper")
+
 
 class CMAStrategy(CovarianceAdaptation):
     """CMA-ES with full covariance matrix adaptation (see :class:`EvolutionStrategy` for arguments).
@@ -146,6 +150,11 @@ class CMAStrategy(CovarianceAdaptation):
 
     :param decomposition_executor: where background-mode decompositions run (not part of the saved state;
         kept by pickling); None: :data:`SYNCHRONOUS`
+    :param update_rule: ``"canonical"`` (default): Hansen's tutorial, as pycma; ``"paper"``: the update of the code
+        of Wong et al., "Solving Deep Reinforcement Learning Tasks with Evolution Strategies and Linear Policy
+        Networks" (arXiv:2402.06912): c_mu without the 1/4 of tutorial eq. (58), the c_1 delta(h_sigma) term of the
+        decay subtracted instead of added back (eq. (47)), and B, D from every generation's C below
+        ``BACKGROUND_MIN_N`` (the lazy schedule above it). See :data:`UPDATE_RULES` and docs/cma_es.md
     """
 
     #: besides the matrices and the schedule, a pending decomposition's result is part of the state:
@@ -154,7 +163,7 @@ class CMAStrategy(CovarianceAdaptation):
     state_fields: ClassVar[dict[str, str]] = {
         **CovarianceAdaptation.state_fields, "C": "C", "B": "B", "D": "D", "eigen_interval": "eigen_interval",
         "background_decomposition": "_background", "eigen_generation": "_eigen_generation", "broken": "_broken",
-        "eigen_condition": "_eigen_condition",
+        "eigen_condition": "_eigen_condition", "update_rule": "update_rule",
     }  # fmt: skip
     computed_state_keys: ClassVar[tuple[str, ...]] = ("pending_eigenvalues", "pending_vectors")
     transient_attributes: ClassVar[tuple[str, ...]] = ("_rng", "_pending", "decomposition_executor")
@@ -178,7 +187,11 @@ class CMAStrategy(CovarianceAdaptation):
         seed: int | None = None,
         check_memory: bool = True,
         decomposition_executor: DecompositionExecutor | None = None,
+        update_rule: str = "canonical",
     ) -> None:
+        if not isinstance(update_rule, str) or update_rule not in UPDATE_RULES:
+            raise ValueError(f"update_rule must be one of {UPDATE_RULES}, got {update_rule!r}")
+        self.update_rule = update_rule
         if decomposition_executor is not None:
             if not isinstance(decomposition_executor, DecompositionExecutor):
                 raise TypeError(
@@ -217,13 +230,22 @@ class CMAStrategy(CovarianceAdaptation):
         """
         return super().peak_memory_bytes(n, population_size) + 8 * cls.matrices_at_peak(n) * n * n
 
+    def _rank_mu_offset(self) -> float:
+        return 0.0 if self.update_rule == "paper" else super()._rank_mu_offset()
+
+    def _h_sigma_term_sign(self) -> float:
+        return -1.0 if self.update_rule == "paper" else super()._h_sigma_term_sign()
+
     def _init_shape(self) -> None:
         super()._init_shape()
         # tutorial Appendix B.2: lazy update of B and D (rounded up: pycma also updates once more
         # than 1 / (10 n (c_1 + c_mu)) generations have passed)
         lazy_interval = max(1, math.ceil(1 / (10 * self.n * (self.c_1 + self.c_mu))))
         self._background = self.n >= BACKGROUND_MIN_N
-        self.eigen_interval = lazy_interval * BACKGROUND_INTERVAL_FACTOR if self._background else lazy_interval
+        if self._background:
+            self.eigen_interval = lazy_interval * BACKGROUND_INTERVAL_FACTOR
+        else:
+            self.eigen_interval = 1 if self.update_rule == "paper" else lazy_interval
 
     def _reset_covariance(self) -> None:
         self._discard_pending()
