@@ -21,6 +21,7 @@ from sb3_es.strategies.restart import (
     default_history_length,
     default_stagnation_generations,
 )
+from sb3_es.strategies.sampling import SamplingPlan
 from sb3_es.strategies.sep_cma import SepCMAStrategy
 
 STRATEGIES: dict[str, type[EvolutionStrategy]] = {
@@ -42,6 +43,7 @@ __all__ = [
     "CovarianceAdaptation",
     "EvolutionStrategy",
     "RestartStrategy",
+    "SamplingPlan",
     "SepCMAStrategy",
     "check_restart_options",
     "default_history_length",

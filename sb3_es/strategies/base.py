@@ -19,13 +19,22 @@ import math
 import numbers
 import sys
 import warnings
+from collections.abc import Sequence
 from types import FrameType
-from typing import Any
+from typing import Any, ClassVar
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from sb3_es.strategies import memory
+from sb3_es.strategies import memory, sampling
+from sb3_es.strategies.population import (  # noqa: F401  (importable from here, as before the split)
+    LARGE_POPULATION_SIZE,
+    POPULATION_SIZE_CHOICES,
+    default_population_size,
+    paper_population_size,
+    resolve_population_size,
+)
+from sb3_es.strategies.sampling import SamplingPlan
 
 #: condition number of C above which the strategy is reset (issue "Core", degeneracy guard)
 MAX_CONDITION = 1e14
@@ -37,51 +46,6 @@ MAX_CONDITION = 1e14
 #: they underflow). Under pure-noise fitness the additive covariance update drifts log C downwards
 #: (docs/sep_cma_es.md): sep-CMA-ES with n = 3, lambda = 6 got here after 520 to 1900 generations (10 seeds)
 STEP_SIZE_COLLAPSE_RATIO = 1e-8
-
-POPULATION_SIZE_CHOICES = ("default", "paper")
-#: population sizes above this are accepted with a warning (a generation of that many episodes, and as many weight
-#: vectors in memory); restarts that grow the population past it warn too
-LARGE_POPULATION_SIZE = 10_000
-
-
-def default_population_size(n: int) -> int:
-    """lambda = 4 + floor(3 ln n), tutorial eq. (48).
-
-    :param n: dimension of the search space (number of policy weights), >= 1
-    """
-    return 4 + math.floor(3 * math.log(n))
-
-
-def paper_population_size(n: int) -> int:
-    """lambda_def = min(128, max(32, floor(n / 2))), the paper's appendix table of ES hyperparameters.
-
-    :param n: dimension of the search space (number of policy weights), >= 1
-    """
-    return min(128, max(32, n // 2))
-
-
-def resolve_population_size(population_size: int | str | None, n: int) -> int:
-    """Turn the ``population_size`` argument into an int (None means ``"default"``).
-
-    :param population_size: an int >= 2, ``"default"`` (:func:`default_population_size`), ``"paper"``
-        (:func:`paper_population_size`) or None; a TypeError/ValueError otherwise
-    :param n: dimension of the search space (number of policy weights), >= 1
-    :return: lambda
-    """
-    if population_size is None or (isinstance(population_size, str) and population_size == "default"):
-        return default_population_size(n)
-    if isinstance(population_size, str):
-        if population_size == "paper":
-            return paper_population_size(n)
-        raise ValueError(f"population_size must be an int >= 2 or one of {POPULATION_SIZE_CHOICES}, got {population_size!r}")
-    if isinstance(population_size, bool) or not isinstance(population_size, numbers.Integral):
-        raise TypeError(
-            f"population_size must be an int >= 2 or one of {POPULATION_SIZE_CHOICES}, "
-            f"got {type(population_size).__name__} {population_size!r}"
-        )
-    if population_size < 2:
-        raise ValueError(f"population_size must be >= 2, got {population_size}")
-    return int(population_size)
 
 
 def pop_strategy_name(state: dict[str, Any], expected: str) -> dict[str, Any]:
@@ -123,6 +87,8 @@ class EvolutionStrategy:
 
     #: what to do when the memory check fails (appended to its message)
     memory_advice: str = "use a smaller population_size (the candidates take population_size x n float64)"
+    #: whether :meth:`ask_with_plan` gives a :class:`~sb3_es.strategies.sampling.SamplingPlan` (C = I or diagonal)
+    has_sampling_plan: ClassVar[bool] = True
 
     n: int
     sigma0: float
@@ -274,6 +240,21 @@ class EvolutionStrategy:
         z = self._rng.standard_normal((self.population_size, self.n))
         return self._mean + self._sigma * self._sample(z)
 
+    def ask_with_plan(self, starts: Sequence[int] = (0,)) -> tuple[NDArray[np.float64], SamplingPlan | None]:
+        """:meth:`ask`'s candidates (the same, bit for bit, and the same generator state after it), drawn in segments
+        of rows, with the :class:`~sb3_es.strategies.sampling.SamplingPlan` that rebuilds each segment's candidates
+        from O(n) numbers; for a strategy without plans (full C, ``has_sampling_plan`` False) ``ask()`` and None.
+
+        :param starts: first row of every segment, increasing from 0 (e.g. the first candidate of every worker's chunk)
+        :return: array of shape (population_size, n) and the plan
+        """
+        if not self.has_sampling_plan:
+            return self.ask(), None
+        bounds = sampling.check_bounds(starts, self.population_size)
+        z, states = sampling.draw_in_segments(self._rng, bounds, self.n)
+        plan = SamplingPlan(self._mean.copy(), self._sigma, self._sample_std(), tuple(states), bounds)
+        return plan.transform(z), plan
+
     def tell(self, solutions: ArrayLike, fitness: ArrayLike) -> None:
         """Update the distribution from evaluated candidates (lower fitness is better).
 
@@ -397,6 +378,10 @@ class EvolutionStrategy:
     def _sample(self, z: NDArray[np.float64]) -> NDArray[np.float64]:
         """Map rows of standard normals to N(0, C) (CSA: C = I)."""
         return z
+
+    def _sample_std(self) -> NDArray[np.float64] | None:
+        """sqrt(diag C) for a sampling plan: ``_sample(z)`` is ``z * _sample_std()`` (CSA: None, ``_sample`` is z)."""
+        return None
 
     def _whiten(self, y: NDArray[np.float64]) -> NDArray[np.float64]:
         """Return C^{-1/2} y (CSA: y)."""

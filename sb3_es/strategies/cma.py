@@ -148,6 +148,8 @@ class CMAStrategy(CovarianceAdaptation):
         kept by pickling); None: :data:`SYNCHRONOUS`
     """
 
+    #: the candidates need B D (n x n): no O(n) sampling plan
+    has_sampling_plan = False
     C: NDArray[np.float64]
     B: NDArray[np.float64]
     D: NDArray[np.float64]

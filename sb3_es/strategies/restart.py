@@ -56,6 +56,7 @@ from __future__ import annotations
 import copy
 import math
 import warnings
+from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
@@ -79,6 +80,7 @@ from sb3_es.strategies.restart_options import (
     default_history_length,
     default_stagnation_generations,
 )
+from sb3_es.strategies.sampling import SamplingPlan
 
 __all__ = [  # the options' names, importable from here as before the split
     "DEFAULT_FLAT_FITNESS_TOLERANCE",
@@ -298,6 +300,18 @@ class RestartStrategy:
     def ask(self) -> NDArray[np.float64]:
         """Candidates of the current run, shape (population_size, n)."""
         return self._inner.ask()
+
+    @property
+    def has_sampling_plan(self) -> bool:
+        """Whether the current run's ``ask_with_plan`` gives a sampling plan (its strategy class's)."""
+        return self._inner.has_sampling_plan
+
+    def ask_with_plan(self, starts: Sequence[int] = (0,)) -> tuple[NDArray[np.float64], SamplingPlan | None]:
+        """The current run's :meth:`~sb3_es.strategies.base.EvolutionStrategy.ask_with_plan`.
+
+        :param starts: first row of every segment, increasing from 0
+        """
+        return self._inner.ask_with_plan(starts)
 
     def tell(self, solutions: ArrayLike, fitness: ArrayLike) -> None:
         """Tell the current run; then start the next run if one of the stop criteria holds.

@@ -26,6 +26,9 @@ class SepCMAStrategy(CovarianceAdaptation):
     def _sample(self, z: NDArray[np.float64]) -> NDArray[np.float64]:
         return z * self._std
 
+    def _sample_std(self) -> NDArray[np.float64]:
+        return self._std.copy()
+
     def _whiten(self, y: NDArray[np.float64]) -> NDArray[np.float64]:
         return y / self._std
 
