@@ -14,6 +14,7 @@ from stable_baselines3.common.env_util import make_vec_env
 from conftest import PidRecorder, alive, assert_same_training, normalized_env
 
 from sb3_es import CMAES, CSAES, SepCMAES
+from sb3_es.common import chunks
 from sb3_es.common.workers import WorkerError
 
 
@@ -199,5 +200,80 @@ def test_ray_backend_matches_in_process():
         np.testing.assert_array_equal(results[0][0], results[1][0])
         assert results[0][1] == results[1][1]
         np.testing.assert_array_equal(results[0][2], results[1][2])
+    finally:
+        ray.shutdown()
+
+
+# ---------------------------------------------------------------------------------------------- sampling plans
+class _BytesSent(BaseCallback):
+    """The pool's ``bytes_sent`` at the end of every generation (the pool is gone when ``learn`` returns; None
+    in-process)."""
+
+    def __init__(self):
+        super().__init__()
+        self.sent = []
+
+    def _on_rollout_end(self):
+        pool = self.model._worker_pool
+        self.sent.append(None if pool is None else pool.bytes_sent)
+
+    def _on_step(self):
+        return True
+
+
+def _train_pendulum(algo, n_workers, plans=True, monkeypatch=None, **kwargs):
+    """Two generations on Pendulum (VecNormalize, 3 slots) of a 128-weight policy; the model and its bytes sent."""
+    monkeypatch.setattr(chunks, "SEND_SAMPLING_PLANS", plans)
+    model = algo("LinearPolicy", normalized_env(n_envs=3), population_size=10, seed=7, n_workers=n_workers,
+                 policy_kwargs=dict(net_arch=[32]), **kwargs)  # fmt: skip
+    sent = _BytesSent()
+    model.learn(3000, callback=sent)
+    return model, sent.sent
+
+
+def _assert_same(model, reference):
+    assert_same_training(model, reference)
+    assert model.best_fitness == reference.best_fitness
+    np.testing.assert_array_equal(model._last_fitness, reference._last_fitness)
+
+
+@pytest.mark.filterwarnings("ignore:n_workers=8 worker processes")
+@pytest.mark.parametrize("algo", [CSAES, SepCMAES])
+def test_sampling_plans_train_as_in_process_with_two_and_eight_workers(algo, monkeypatch):
+    reference, _ = _train_pendulum(algo, 1, monkeypatch=monkeypatch)
+    assert reference.strategy.generation == 2
+    for n_workers in (2, 8):
+        model, _ = _train_pendulum(algo, n_workers, monkeypatch=monkeypatch)
+        _assert_same(model, reference)
+    monkeypatch.setattr(chunks, "CHUNKS_PER_WORKER", 3)  # more chunks (plan segments) than workers
+    model, _ = _train_pendulum(algo, 2, monkeypatch=monkeypatch)
+    _assert_same(model, reference)
+
+
+@pytest.mark.parametrize("algo", [CSAES, SepCMAES])
+def test_sampling_plans_send_less_than_weights_and_train_the_same(algo, monkeypatch):
+    with_plans, sent_plans = _train_pendulum(algo, 2, monkeypatch=monkeypatch)
+    with_weights, sent_weights = _train_pendulum(algo, 2, plans=False, monkeypatch=monkeypatch)
+    _assert_same(with_plans, with_weights)
+    # per generation: 2 x (mean, std for sep, one state) against 10 x 128 weights
+    assert sent_plans[0] < sent_weights[0] / 2
+
+
+def test_a_plan_that_does_not_match_the_chunks_is_refused():
+    _, plan = CSAES("LinearPolicy", "Pendulum-v1", population_size=6).strategy.ask_with_plan([0, 2])
+    with pytest.raises(ValueError, match="are not the pool's chunks"):
+        chunks.chunk_requests(chunks.split_into_chunks(6, 3), np.zeros((6, 3)), np.zeros((6, 1)), None, plan)
+
+
+@pytest.mark.slow
+@pytest.mark.ray
+def test_ray_sampling_plans_train_as_in_process(monkeypatch):
+    ray = pytest.importorskip("ray")
+    ray.init(num_cpus=3, include_dashboard=False, log_to_driver=False)  # one instance for every model here
+    try:
+        for algo, n_workers in ((CSAES, 2), (SepCMAES, 3)):  # 3: chunks of 4, 3 and 3 candidates
+            reference, _ = _train_pendulum(algo, 1, monkeypatch=monkeypatch)
+            model, _ = _train_pendulum(algo, n_workers, monkeypatch=monkeypatch, worker_backend="ray")
+            _assert_same(model, reference)
     finally:
         ray.shutdown()

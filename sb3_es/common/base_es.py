@@ -304,7 +304,7 @@ class BaseES(
         :return: the candidates and their rollouts, for :meth:`train` (unless dropped)
         """
         assert self.env is not None
-        candidates = self.strategy.ask()
+        candidates, plan = self._ask_for_workers() if self.n_workers > 1 else (self.strategy.ask(), None)
         task_seeds = self._episode_rng.integers(0, 2**31 - 1, size=(len(candidates), self.n_eval_episodes))
         vec_normalize = self.get_vec_normalize_env()
         obs_rms = obs_statistics_snapshot(vec_normalize)  # frozen for the whole generation
@@ -312,7 +312,7 @@ class BaseES(
         chain = ObsChain(self.env)
         steps = CallbackSteps(self, callback, self.env.num_envs, chain.monitors, self._pending_episodes)
         if self.n_workers > 1:
-            result = self._evaluate_on_workers(candidates, task_seeds, obs_rms, steps)
+            result = self._evaluate_on_workers(candidates, task_seeds, obs_rms, steps, plan)
         else:
             result = evaluate_candidates(
                 self.env, self.policy, candidates, task_seeds, steps.vec_step, max_episode_steps=self._episode_bound,

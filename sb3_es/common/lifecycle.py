@@ -33,7 +33,7 @@ from multiprocessing.connection import Connection
 from typing import Any
 
 #: modules the forkserver imports once, so that each worker forked from it starts fast
-FORKSERVER_PRELOAD = ["sb3_es.common.workers", "sb3_es.policies", "stable_baselines3.common.vec_env"]
+FORKSERVER_PRELOAD = ["sb3_es.common.process_pool", "sb3_es.policies", "stable_baselines3.common.vec_env"]
 #: seconds to wait for a TCP connection to a Ray address (nothing listening fails at once)
 RAY_CONNECT_TIMEOUT = 10.0
 #: seconds to wait until every Ray actor runs (scheduled on a CPU, its environments built)

@@ -1,8 +1,11 @@
 """Candidate evaluation on Ray actors (``worker_backend="ray"``): one actor per worker, on this machine or a cluster.
 
 The actors are :class:`~sb3_es.common.workers.WorkerState` objects, as the worker processes' bodies are; a
-generation is cut into chunks and merged as for the process pool (:func:`~sb3_es.common.workers.split_into_chunks`,
-:func:`~sb3_es.common.workers.merge_results`), so the result does not depend on the backend or the number of actors.
+generation is cut into chunks and merged as for the process pool (:func:`~sb3_es.common.chunks.split_into_chunks`,
+:func:`~sb3_es.common.chunks.merge_results`), so the result does not depend on the backend or the number of actors.
+What is the same for every actor in a generation (the sampling plan, the observation statistics) is put into the
+object store once (:func:`ray.put`) and passed by reference: each node fetches it once, each actor on a node reads it
+from shared memory, and the per-actor request is its chunk's index and episode seeds.
 """
 
 from __future__ import annotations
@@ -15,8 +18,10 @@ import cloudpickle
 import numpy as np
 
 from sb3_es.common import lifecycle
+from sb3_es.common.chunks import check_plan, merge_results, payload_bytes, split_into_chunks
 from sb3_es.common.evaluation import RolloutResult
-from sb3_es.common.workers import SINGLE_THREAD_ENV, WorkerError, WorkerSpec, WorkerState, merge_results, split_into_chunks
+from sb3_es.common.workers import SINGLE_THREAD_ENV, WorkerError, WorkerSpec, WorkerState
+from sb3_es.strategies.sampling import SamplingPlan
 
 
 class RayWorkerPool:
@@ -80,26 +85,45 @@ class RayWorkerPool:
                 "sb3_es.common.lifecycle.RAY_ACTOR_START_TIMEOUT"
             )
 
-    def evaluate(self, candidates: np.ndarray, task_seeds: np.ndarray, obs_rms: tuple | None) -> RolloutResult:
+    @property
+    def n_workers(self) -> int:
+        """Number of actors (the generation is cut into chunks for them)."""
+        return len(self._actors)
+
+    def evaluate(
+        self, candidates: np.ndarray, task_seeds: np.ndarray, obs_rms: tuple | None, plan: SamplingPlan | None = None
+    ) -> RolloutResult:
         """Hand out chunks to free actors (``ray.wait``); merge the results in task order.
 
         :param candidates: the candidates' flat weights, one row each
         :param task_seeds: the seed of every episode, one row per candidate
         :param obs_rms: (mean, var, count) of the observation statistics frozen for the generation (None without
             observation normalization)
+        :param plan: the candidates' sampling plan, segmented as the chunks (:func:`~sb3_es.common.chunks.chunk_starts`):
+            put into the object store once, each actor rebuilds its segment; None: each actor gets its chunk's weights
         :return: the merged results of the actors
         """
         ray = self._ray
         chunks = split_into_chunks(len(candidates), len(self._actors))
-        args = [(candidates[c], task_seeds[c], obs_rms) for c in chunks]
-        self.bytes_sent += sum(len(cloudpickle.dumps(a)) for a in args)
+        rms_ref = ray.put(obs_rms)  # the same for every actor: into the object store once
+        sent = payload_bytes(obs_rms) + len(chunks) * len(rms_ref.binary())
+        if plan is None:
+            method = "evaluate"
+            args = [(candidates[c], task_seeds[c]) for c in chunks]
+            sent += sum(payload_bytes(a) for a in args)
+        else:
+            check_plan(plan, chunks)
+            method, plan_ref = "evaluate_segment", ray.put(plan)
+            args = [(plan_ref, i, task_seeds[c]) for i, c in enumerate(chunks)]
+            sent += payload_bytes(plan) + sum(payload_bytes(a[1:]) + len(plan_ref.binary()) for a in args)
+        self.bytes_sent += sent  # what the driver serializes (a reference: its id)
         queue = list(range(len(chunks)))[::-1]
         results: dict[int, tuple] = {}
         running: dict[Any, tuple[int, int]] = {}  # future -> (actor, chunk)
         restarts = 0
 
         def submit(actor: int, chunk: int) -> None:
-            running[self._actors[actor].evaluate.remote(*args[chunk])] = (actor, chunk)
+            running[getattr(self._actors[actor], method).remote(*args[chunk], rms_ref)] = (actor, chunk)
 
         for actor in range(len(self._actors)):
             if queue:
