@@ -62,7 +62,6 @@ def _process_main(
             conn.send(("error", traceback.format_exc()))
 
 
-
 class ProcessWorkerPool:
     """Worker processes on this machine, restarted (and their chunk re-evaluated) if they die.
 
@@ -241,5 +240,3 @@ def _close_parent_end(conn: Connection) -> None:
     if not conn.closed:
         lifecycle.PARENT_ENDS.discard(conn.fileno())
         conn.close()
-
-
