@@ -168,6 +168,8 @@ class CMAStrategy(CovarianceAdaptation):
     computed_state_keys: ClassVar[tuple[str, ...]] = ("pending_eigenvalues", "pending_vectors")
     transient_attributes: ClassVar[tuple[str, ...]] = ("_rng", "_pending", "decomposition_executor")
 
+    #: the candidates need B D (n x n): no O(n) sampling plan
+    has_sampling_plan = False
     C: NDArray[np.float64]
     B: NDArray[np.float64]
     D: NDArray[np.float64]
