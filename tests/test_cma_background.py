@@ -234,6 +234,24 @@ def test_cmaes_model_save_load_while_pending_resumes_exactly(background, tmp_pat
         m.strategy.close()
 
 
+def test_cmaes_background_mode_gives_the_same_training_on_one_and_two_workers(background):
+    """Decompositions pending across generations: 2 worker processes train exactly as the in-process path."""
+    from stable_baselines3.common.env_util import make_vec_env
+
+    from sb3_es import CMAES
+
+    models = []
+    for n_workers in (1, 2):
+        model = CMAES("LinearPolicy", make_vec_env("Pendulum-v1", n_envs=2), population_size=5, seed=3, n_workers=n_workers)
+        model.learn(10_000)
+        assert model.strategy._background and model.strategy.generation >= 3 * model.strategy.eigen_interval
+        models.append(model)
+    assert_same_training(models[1], models[0])
+    np.testing.assert_array_equal(models[1].strategy.B, models[0].strategy.B)
+    for m in models:
+        m.strategy.close()
+
+
 def test_caller_keeps_running_python_while_the_decomposition_runs(background):
     """The thread's LAPACK call releases the GIL (scipy's wrappers do not: the evaluation would stop)."""
     es = CMAStrategy(1500, 0.5, population_size=LAMBDA, seed=0, decomposition_executor=THREADS)
