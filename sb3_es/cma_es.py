@@ -5,7 +5,8 @@ from typing import Any
 
 from sb3_es.common.base_es import BaseES
 from sb3_es.common.decomposition_thread import THREADS
-from sb3_es.strategies import UPDATE_RULES, CMAStrategy
+from sb3_es.strategies import CMAStrategy
+from sb3_es.strategies.cma import check_update_rule
 
 
 class CMAES(BaseES):
@@ -31,18 +32,18 @@ class CMAES(BaseES):
     strategy_class = CMAStrategy
 
     def __init__(self, policy: Any, env: Any, *args: Any, update_rule: str = "canonical", **kwargs: Any) -> None:
-        if not isinstance(update_rule, str) or update_rule not in UPDATE_RULES:
-            raise ValueError(f"update_rule must be one of {UPDATE_RULES}, got {update_rule!r}")
-        self.update_rule = update_rule
+        self.update_rule = check_update_rule(update_rule)  # before any env is built
         super().__init__(policy, env, *args, **kwargs)
 
     # the signature shown (help, inspect, rl-zoo3): BaseES's parameters and update_rule
-    __init__.__signature__ = inspect.signature(BaseES.__init__).replace(  # type: ignore[attr-defined]
+    _base_signature = inspect.signature(BaseES.__init__)
+    __init__.__signature__ = _base_signature.replace(  # type: ignore[attr-defined]
         parameters=[
-            *inspect.signature(BaseES.__init__).parameters.values(),
+            *_base_signature.parameters.values(),
             inspect.Parameter("update_rule", inspect.Parameter.KEYWORD_ONLY, default="canonical", annotation=str),
         ]
     )
+    del _base_signature
 
     def _strategy_options(self) -> dict[str, Any]:
         """The ``update_rule``; from ``BACKGROUND_MIN_N`` weights on, the eigendecompositions run in a thread while the

@@ -140,6 +140,16 @@ SYNCHRONOUS = DecompositionExecutor()
 UPDATE_RULES = ("canonical", "paper")
 
 
+def check_update_rule(update_rule: object) -> str:
+    """``update_rule`` if it is one of :data:`UPDATE_RULES`, else a ValueError naming them.
+
+    :param update_rule: the value given
+    """
+    if not isinstance(update_rule, str) or update_rule not in UPDATE_RULES:
+        raise ValueError(f"update_rule must be one of {UPDATE_RULES}, got {update_rule!r}")
+    return update_rule
+
+
 class CMAStrategy(CovarianceAdaptation):
     """CMA-ES with full covariance matrix adaptation (see :class:`EvolutionStrategy` for arguments).
 
@@ -191,9 +201,7 @@ class CMAStrategy(CovarianceAdaptation):
         decomposition_executor: DecompositionExecutor | None = None,
         update_rule: str = "canonical",
     ) -> None:
-        if not isinstance(update_rule, str) or update_rule not in UPDATE_RULES:
-            raise ValueError(f"update_rule must be one of {UPDATE_RULES}, got {update_rule!r}")
-        self.update_rule = update_rule
+        self.update_rule = check_update_rule(update_rule)
         if decomposition_executor is not None:
             if not isinstance(decomposition_executor, DecompositionExecutor):
                 raise TypeError(
@@ -289,13 +297,12 @@ class CMAStrategy(CovarianceAdaptation):
         if pending is not None:
             pending.join()
         state = super().get_state()
-        eigenvalues, vectors = (None, None) if pending is None else (pending.eigenvalues, pending.vectors)
         if pending is None:
             state["pending_eigenvalues"], state["pending_vectors"] = np.zeros(0), np.zeros((0, 0))
-        elif eigenvalues is None or vectors is None:  # it failed: C was broken
+        elif pending.eigenvalues is None or pending.vectors is None:  # it failed: C was broken
             state["pending_eigenvalues"], state["pending_vectors"] = np.full(self.n, np.nan), np.zeros((0, 0))
         else:
-            state["pending_eigenvalues"], state["pending_vectors"] = eigenvalues.copy(), vectors.copy()
+            state["pending_eigenvalues"], state["pending_vectors"] = pending.eigenvalues.copy(), pending.vectors.copy()
         return state
 
     def set_state(self, state: dict[str, Any]) -> None:
