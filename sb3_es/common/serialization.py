@@ -173,19 +173,16 @@ class ArchiveInfo:
         return state, meta
 
 
-def check_state_keys(state: dict[str, Any], meta: dict[str, Any], expected: set[str]) -> None:
-    """Refuse a strategy state whose keys differ from those the strategy has (names both lists).
+def check_state_extra(meta: dict[str, Any]) -> None:
+    """Refuse a file whose JSON values lack what every state needs besides the strategy's own keys
+    (:data:`REQUIRED_EXTRA`; the strategy's keys are checked by its ``set_state``).
 
-    :param state: the strategy state read from the file
     :param meta: the other JSON values read from the file (``extra`` holds the episode RNG state)
-    :param expected: keys of the freshly built strategy's ``get_state()``
     """
-    extra = meta.get("extra", {})
-    missing = sorted(expected - set(state)) + [k for k in REQUIRED_EXTRA if k not in extra]
-    unknown = sorted(set(state) - expected)
-    if missing or unknown:
+    missing = [k for k in REQUIRED_EXTRA if k not in meta.get("extra", {})]
+    if missing:
         raise ValueError(
-            f"{STRATEGY_STATE_FILE} does not match the strategy: missing keys {missing}, unknown keys {unknown}. "
+            f"{STRATEGY_STATE_FILE} does not match the strategy: missing keys {missing}. "
             "The file is damaged or was written by an incompatible version of sb3-es."
         )
 
@@ -351,10 +348,14 @@ class ESFileMixin:
         :param state: the strategy state from :func:`check_model_file`
         :param meta: the other JSON values from :func:`check_model_file`
         """
-        if state.get("strategy") != type(self.strategy).__name__:
-            raise ValueError(f"state is of strategy {state.get('strategy')!r}, cannot load it into {type(self).__name__}")
-        check_state_keys(state, meta, set(self.strategy.get_state()))
-        self.strategy.set_state(state)
+        check_state_extra(meta)
+        try:  # set_state checks the class, layout version, keys and n before it changes anything
+            self.strategy.set_state(state)
+        except ValueError as e:
+            raise ValueError(
+                f"{STRATEGY_STATE_FILE} does not match the strategy: {e}. "
+                "The file is damaged or was written by an incompatible version of sb3-es."
+            ) from None
         self._episode_rng.bit_generator.state = meta["extra"]["episode_rng"]
         self.policy.set_flat_parameters(self.strategy.mean)
         check_strategy_agrees(self.strategy, self.population_size, self.sigma0)
