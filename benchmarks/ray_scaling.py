@@ -2,7 +2,7 @@
 
     python benchmarks/ray_scaling.py [--workers 1 2 4 8 16 32 64] [--envs humanoid halfcheetah]
         [--population-sizes 128 512] [--algos csa_es sep_cma_es] [--sleep 0.002] [--episode-steps 20]
-        [--vary-episodes 0.5] [--generations 2] [--transfer plan]
+        [--vary-episodes 0.5] [--generations 2] [--transfer plan] [--processes-per-actor 1]
 
 Every actor evaluates ``SleepEnv-v0``, a registered gymnasium env whose ``step`` sleeps ``--sleep`` seconds instead
 of computing, with the observation and action sizes of Humanoid-v4 (376, 17: a LinearPolicy of 6392 weights) or
@@ -10,7 +10,9 @@ HalfCheetah-v4 (17, 6: 102 weights), Box spaces, and episodes of ``--episode-ste
 f``: uniform in [(1 - f) L, (1 + f) L], drawn from the episode's seed, for stragglers). The models are set up as
 the zoo's Humanoid entry: VecNormalize of the observations, ``--n-envs`` 8 slots per worker, a Monitor per slot.
 
-Actors are started once, more as the worker count grows (1, 2, 4, ...), and rebuilt in place for the next env size
+With ``--processes-per-actor k`` > 1 the workers are grouped into actors of k worker processes each (the model's
+``ray_processes_per_actor``): a new pool per worker count, shut down after it. Otherwise actors are started
+once, more as the worker count grows (1, 2, 4, ...), and rebuilt in place for the next env size
 (Ray's ``__ray_call__``): the models of one worker count share them (a pool whose ``close`` at the end of ``learn``
 keeps them; W = 1 is one actor, not the in-process path). Per worker count, lambda and algorithm, after one warm-up
 generation per worker count, ``--generations`` generations are timed, each one ``learn`` call, and the script
@@ -115,10 +117,36 @@ def _pid(state: WorkerState) -> int:
     return os.getpid()
 
 
-class SharedActors(ray_pool.RayWorkerPool):
-    """Ray actors started once for every env size and worker count: :meth:`grow` adds actors, :meth:`use` picks how
-    many the next generations use, :meth:`rebuild` gives them another env (in the same processes); ``close`` (what
-    ``learn`` calls when it returns) keeps them, :meth:`shutdown` kills them.
+class KeptActors(ray_pool.RayWorkerPool):
+    """A Ray pool whose ``evaluate`` is timed (``evaluate_seconds``) and whose ``close`` (what ``learn`` calls when it
+    returns) keeps the actors; :meth:`shutdown` kills them."""
+
+    evaluate_seconds = 0.0
+
+    def evaluate(self, *args: Any, **kwargs: Any) -> Any:
+        """:meth:`RayWorkerPool.evaluate`, timed (``evaluate_seconds``).
+
+        :param args: its arguments
+        :param kwargs: its keyword arguments
+        """
+        start = time.perf_counter()
+        try:
+            return super().evaluate(*args, **kwargs)
+        finally:
+            self.evaluate_seconds += time.perf_counter() - start
+
+    def close(self) -> None:
+        """Keep the actors (``learn`` calls this when it returns)."""
+
+    def shutdown(self) -> None:
+        """Kill every actor."""
+        super().close()
+
+
+class SharedActors(KeptActors):
+    """Ray actors (one per worker) started once for every env size and worker count: :meth:`grow` adds actors,
+    :meth:`use` picks how many the next generations use, :meth:`rebuild` gives them another env (in the same
+    processes).
 
     :param spec: what each actor builds (a model's worker spec)
     """
@@ -126,7 +154,6 @@ class SharedActors(ray_pool.RayWorkerPool):
     def __init__(self, spec: WorkerSpec) -> None:
         super().__init__(1, spec)
         self.all_actors = list(self._actors)
-        self.evaluate_seconds = 0.0
         self.pids = self._ray.get([a.__ray_call__.remote(_pid) for a in self.all_actors])
 
     def grow(self, n: int) -> None:
@@ -147,24 +174,13 @@ class SharedActors(ray_pool.RayWorkerPool):
         self._spec_ref = self._ray.put(cloudpickle.dumps(spec))
         self.pids = self._ray.get([a.__ray_call__.remote(_rebuild, self._spec_ref) for a in self.all_actors])
 
-    def evaluate(self, *args: Any, **kwargs: Any) -> Any:
-        """:meth:`RayWorkerPool.evaluate`, timed (``evaluate_seconds``).
-
-        :param args: its arguments
-        :param kwargs: its keyword arguments
-        """
-        start = time.perf_counter()
-        try:
-            return super().evaluate(*args, **kwargs)
-        finally:
-            self.evaluate_seconds += time.perf_counter() - start
-
     def use(self, n: int) -> None:
         """Let the next generations run on the first ``n`` actors.
 
         :param n: number of actors to use
         """
         self._actors = self.all_actors[:n]
+        self._sizes = [1] * n
 
     def processes(self) -> list[psutil.Process]:
         """The actors' processes (those on this machine)."""
@@ -178,13 +194,35 @@ class SharedActors(ray_pool.RayWorkerPool):
                 pass
         return found
 
-    def close(self) -> None:
-        """Keep the actors (``learn`` calls this when it returns)."""
-
     def shutdown(self) -> None:
         """Kill every actor."""
         self._actors = self.all_actors
-        super().close()
+        super().shutdown()
+
+
+class GroupedActors(KeptActors):
+    """``workers`` worker processes in actors of ``processes_per_actor`` each (``--processes-per-actor``), started
+    for one env size and worker count.
+
+    :param spec: what each worker builds
+    :param workers: number of worker processes
+    :param processes_per_actor: worker processes per actor
+    """
+
+    def __init__(self, spec: WorkerSpec, workers: int, processes_per_actor: int) -> None:
+        super().__init__(workers, spec, processes_per_actor=processes_per_actor)
+        self.pids = self._ray.get([a.__ray_call__.remote(_pid) for a in self._actors])
+
+    def processes(self) -> list[psutil.Process]:
+        """The actors' processes and their worker processes (those on this machine)."""
+        found = []
+        for pid in self.pids:
+            try:
+                process = psutil.Process(pid)
+                found += [process, *process.children(recursive=True)]
+            except psutil.Error:
+                pass
+        return found
 
 
 class ReceivedBytes:
@@ -286,7 +324,7 @@ def make_model(algo: str, size: str, lam: int, workers: int, args: argparse.Name
                        n_workers=max(workers, 2), worker_backend="ray")  # fmt: skip
 
 
-def one_generation(model: Any, pool: SharedActors) -> tuple[float, ...]:
+def one_generation(model: Any, pool: KeptActors) -> tuple[float, ...]:
     """Wall s, evaluation s, driver CPU s, raylet+GCS CPU s, actors' CPU s, steps, bytes sent, bytes received of one
     generation."""
     system, actors = _ray_system(), pool.processes()
@@ -302,7 +340,7 @@ def one_generation(model: Any, pool: SharedActors) -> tuple[float, ...]:
     return (wall, pool.evaluate_seconds - eval0, cpu, sys1 - sys0, act1 - act0, steps, sent, received.bytes)
 
 
-def measure(algo: str, size: str, lam: int, workers: int, transfer: str, pool: SharedActors, args: argparse.Namespace,
+def measure(algo: str, size: str, lam: int, workers: int, transfer: str, pool: KeptActors, args: argparse.Namespace,
             warm_up: bool) -> Row:  # fmt: skip
     chunks.SEND_SAMPLING_PLANS = transfer == "plan"
     model = make_model(algo, size, lam, workers, args)
@@ -359,6 +397,9 @@ def run(args: argparse.Namespace) -> list[Row]:
         for size in args.envs:
             model = make_model(args.algos[0], size, args.population_sizes[0], 2, args)
             model._episode_bound = model._episode_step_bound()
+            if args.processes_per_actor > 1:
+                rows += run_grouped(size, model._worker_spec(), args, transfers)
+                continue
             if pool is None:
                 pool = SharedActors(model._worker_spec())
             else:
@@ -379,16 +420,47 @@ def run(args: argparse.Namespace) -> list[Row]:
                       f"new ones): RSS {rss / GB:.2f} GB, USS {uss / GB:.2f} GB ({uss / max(len(actors), 1) / 1e6:.0f} MB "
                       f"each); driver RSS {_memory([psutil.Process()])[0] / 1e6:.0f} MB; "
                       f"{psutil.virtual_memory().available / GB:.1f} GB available", flush=True)  # fmt: skip
-                warm_up = True
-                for lam in args.population_sizes:
-                    for algo in args.algos:
-                        for transfer in transfers:
-                            rows.append(measure(algo, size, lam, workers, transfer, pool, args, warm_up))
-                            warm_up = False
-                            print_row(rows[-1])
+                rows += measure_all(size, workers, pool, args, transfers)
     finally:
         chunks.SEND_SAMPLING_PLANS = send_plans
         if pool is not None:
+            pool.shutdown()
+    return rows
+
+
+def measure_all(size: str, workers: int, pool: KeptActors, args: argparse.Namespace, transfers: list[str]) -> list[Row]:
+    """Every lambda, algorithm and transfer on this pool (a warm-up generation first), the rows printed."""
+    rows: list[Row] = []
+    for lam in args.population_sizes:
+        for algo in args.algos:
+            for transfer in transfers:
+                rows.append(measure(algo, size, lam, workers, transfer, pool, args, not rows))
+                print_row(rows[-1])
+    return rows
+
+
+def run_grouped(size: str, spec: WorkerSpec, args: argparse.Namespace, transfers: list[str]) -> list[Row]:
+    """As :func:`run` for one env size, with actors of ``--processes-per-actor`` worker processes: a new pool per
+    worker count (its start time printed), shut down after it."""
+    rows: list[Row] = []
+    per_process = 0.35 * GB  # USS of a worker process and its share of the actor's own, until measured
+    for workers in sorted(args.workers):
+        k = min(args.processes_per_actor, workers)
+        ok, text = memory_allows(workers + -(-workers // k), 0, per_process, args.reserve_gb)
+        if not ok:
+            print(f"memory: not starting {workers} workers: {text} (reserve {args.reserve_gb:g} GB)", flush=True)
+            break
+        start = time.perf_counter()
+        pool = GroupedActors(spec, workers, k)
+        try:
+            processes = pool.processes()
+            rss, uss = _memory(processes)
+            per_process = uss / max(len(processes), 1)
+            print(f"# {size}: {workers} workers in {len(pool.pids)} actors of {k} processes ({time.perf_counter() - start:.0f}"
+                  f" s to start): RSS {rss / GB:.2f} GB, USS {uss / GB:.2f} GB; "
+                  f"{psutil.virtual_memory().available / GB:.1f} GB available", flush=True)  # fmt: skip
+            rows += measure_all(size, workers, pool, args, transfers)
+        finally:
             pool.shutdown()
     return rows
 
@@ -421,10 +493,16 @@ def main() -> int:
     parser.add_argument("--transfer", choices=["plan", "weights", "both"], default="plan",
                         help="CSA/sep candidates as sampling plans (default), as weights, or both")  # fmt: skip
     parser.add_argument("--reserve-gb", type=float, default=2.0, help="memory to leave free when growing")
+    parser.add_argument("--processes-per-actor", type=int, default=1,
+                        help="worker processes per Ray actor (ray_processes_per_actor; 1: one actor per worker)")  # fmt: skip
     parser.add_argument("--address", default=None, help="an existing Ray cluster (default: a local one on 127.0.0.1)")
     args = parser.parse_args()
     if any(w < 1 for w in args.workers):
         parser.error("--workers must be >= 1")
+    if args.processes_per_actor < 1:
+        parser.error("--processes-per-actor must be >= 1")
+    # actors of k processes start them one after another (each imports torch and SB3): allow for it
+    lifecycle.RAY_ACTOR_START_TIMEOUT = max(lifecycle.RAY_ACTOR_START_TIMEOUT, 20.0 * args.processes_per_actor)
 
     import ray
 

@@ -6,7 +6,10 @@ README's ``python -m pytest -q -m "not slow"``; ``.ci/run`` runs them after it (
 
 import csv
 import math
+import os
+import signal
 
+import gymnasium as gym
 import numpy as np
 import psutil
 from stable_baselines3.common.callbacks import BaseCallback
@@ -88,3 +91,18 @@ def minimize(es, f, budget, target=1e-8, until_restart=False):
         if until_restart and getattr(es, "restarts", 0) > 0:
             break
     return best, evals
+
+
+def kill_once_factory(marker):
+    """An env factory: a CartPole whose process SIGKILLs itself at step 10 of an episode, once per marker file (the
+    class is defined here, in a function: pickled by value, so Ray actors need not import this module)."""
+
+    class KillOnce(gym.Wrapper):
+        def step(self, action):
+            self.t = getattr(self, "t", 0) + 1
+            if self.t == 10 and not os.path.exists(marker):
+                open(marker, "w").close()
+                os.kill(os.getpid(), signal.SIGKILL)
+            return self.env.step(action)
+
+    return lambda: KillOnce(gym.make("CartPole-v1"))

@@ -48,3 +48,22 @@ def test_ray_scaling_benchmark_measures_and_stops_its_ray(monkeypatch, capsys):
                         rf"driver share csa_es {number}, sep_cma_es {number}", lines[-1])  # fmt: skip
     assert not ray.is_initialized() and _ray_children() == []
     assert chunks.SEND_SAMPLING_PLANS  # restored after the weights rows
+
+
+@pytest.mark.slow
+@pytest.mark.ray
+@pytest.mark.timeout(300)
+def test_ray_scaling_benchmark_with_worker_processes_in_actors(monkeypatch, capsys):
+    ray = pytest.importorskip("ray")
+    args = ["--workers", "2", "3", "--processes-per-actor", "2", "--envs", "humanoid", "--population-sizes", "128",
+            "--algos", "csa_es", "--generations", "1", "--episode-steps", "3", "--sleep", "0.0005"]  # fmt: skip
+    monkeypatch.setattr(sys, "argv", [str(SCRIPT), *args])
+    with pytest.raises(SystemExit) as exit_info:
+        runpy.run_path(str(SCRIPT), run_name="__main__")
+    assert exit_info.value.code == 0
+    lines = capsys.readouterr().out.strip().splitlines()
+    assert [line.split()[1] for line in lines if line.startswith("humanoid ")] == ["2", "3"]
+    assert any(line.startswith("# humanoid: 3 workers in 2 actors of 2 processes") for line in lines)
+    assert lines[-1].startswith("ray scaling: 3 workers: efficiency csa_es ")
+    assert not ray.is_initialized() and _ray_children() == []
+    assert psutil.Process().children(recursive=True) == []  # no worker process of the actors is left

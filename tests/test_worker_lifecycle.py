@@ -11,14 +11,13 @@ import textwrap
 import threading
 import time
 
-import gymnasium as gym
 import numpy as np
 import psutil
 import pytest
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.env_util import make_vec_env
 
-from conftest import PidRecorder, alive
+from conftest import PidRecorder, alive, kill_once_factory
 
 from sb3_es import CMAES, CSAES
 from sb3_es.common import lifecycle
@@ -317,20 +316,6 @@ def _tree(popen):
         return []
 
 
-def _kill_once_factory(marker):
-    """A CartPole whose process SIGKILLs itself at step 10 of an episode, once (class defined here: pickled by value)."""
-
-    class KillOnce(gym.Wrapper):
-        def step(self, action):
-            self.t = getattr(self, "t", 0) + 1
-            if self.t == 10 and not os.path.exists(marker):
-                open(marker, "w").close()
-                os.kill(os.getpid(), signal.SIGKILL)
-            return self.env.step(action)
-
-    return lambda: KillOnce(gym.make("CartPole-v1"))
-
-
 @pytest.fixture
 def two_node_ray_cluster(tmp_path):
     """A head and a worker node (1 CPU each) on 127.0.0.1, started with the ray CLI and stopped by pid."""
@@ -396,7 +381,7 @@ def test_two_node_cluster_survives_a_killed_actor_and_matches_in_process(two_nod
     reference.learn(2000)
     marker = str(tmp_path / "killed")
     model = CMAES("LinearPolicy", make_vec_env("CartPole-v1", n_envs=2), population_size=6, seed=8, n_workers=2,
-                  worker_backend="ray", ray_address=address, env_factory=_kill_once_factory(marker))  # fmt: skip
+                  worker_backend="ray", ray_address=address, env_factory=kill_once_factory(marker))  # fmt: skip
     try:
         model.learn(2000)
     finally:

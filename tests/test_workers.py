@@ -11,7 +11,7 @@ import pytest
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.env_util import make_vec_env
 
-from conftest import PidRecorder, alive, assert_same_training, normalized_env
+from conftest import PidRecorder, alive, assert_same_training, kill_once_factory, normalized_env
 
 from sb3_es import CMAES, CSAES, SepCMAES
 from sb3_es.common import chunks
@@ -172,6 +172,8 @@ def test_recorded_wrappers_are_rebuilt_in_workers():
         (dict(n_workers=0), ValueError, "n_workers"),
         (dict(worker_backend="mpi"), ValueError, r"worker_backend must be one of \('process', 'ray'\)"),
         (dict(env_factory="CartPole-v1"), TypeError, "env_factory"),
+        (dict(ray_processes_per_actor=0), ValueError, "ray_processes_per_actor must be an int >= 1, got 0"),
+        (dict(ray_processes_per_actor=2.0), ValueError, "ray_processes_per_actor must be an int >= 1, got 2.0"),
     ],
 )
 def test_bad_worker_arguments(kwargs, error, match):
@@ -275,5 +277,49 @@ def test_ray_sampling_plans_train_as_in_process(monkeypatch):
             reference, _ = _train_pendulum(algo, 1, monkeypatch=monkeypatch)
             model, _ = _train_pendulum(algo, n_workers, monkeypatch=monkeypatch, worker_backend="ray")
             _assert_same(model, reference)
+    finally:
+        ray.shutdown()
+
+
+class _PoolShape(BaseCallback):
+    """(actors, workers, worker processes per actor) of the model's pool at the end of every generation."""
+
+    def __init__(self):
+        super().__init__()
+        self.shapes = []
+
+    def _on_rollout_end(self):
+        pool = self.model._worker_pool
+        self.shapes.append((len(pool._actors), pool.n_workers, list(pool._sizes)))
+
+    def _on_step(self):
+        return True
+
+
+@pytest.mark.slow
+@pytest.mark.ray
+def test_ray_actors_with_worker_processes_train_as_in_process(monkeypatch, tmp_path):
+    ray = pytest.importorskip("ray")
+    ray.init(num_cpus=5, include_dashboard=False, log_to_driver=False)
+    try:
+        # CSA-ES sends sampling plans, CMA-ES weights; 5 workers as actors of 2, 2 and 1 processes
+        for algo in (CSAES, CMAES):
+            reference, _ = _train_pendulum(algo, 1, monkeypatch=monkeypatch)
+            shape = _PoolShape()
+            model = algo("LinearPolicy", normalized_env(n_envs=3), population_size=10, seed=7, n_workers=5,
+                         worker_backend="ray", ray_processes_per_actor=2, policy_kwargs=dict(net_arch=[32]))  # fmt: skip
+            model.learn(3000, callback=shape)
+            _assert_same(model, reference)
+            assert shape.shapes[0] == (3, 5, [2, 2, 1])
+        # a worker process that dies inside an actor is replaced, its chunk evaluated again
+        marker = str(tmp_path / "killed")
+        reference = CSAES("LinearPolicy", make_vec_env("CartPole-v1", n_envs=2), population_size=6, seed=2)
+        reference.learn(2000)
+        model = CSAES("LinearPolicy", make_vec_env("CartPole-v1", n_envs=2), population_size=6, seed=2, n_workers=4,
+                      worker_backend="ray", ray_processes_per_actor=2, env_factory=kill_once_factory(marker))  # fmt: skip
+        model.learn(2000)
+        assert os.path.exists(marker), "no worker was killed"
+        np.testing.assert_array_equal(model.strategy.mean, reference.strategy.mean)
+        assert model.num_timesteps == reference.num_timesteps
     finally:
         ray.shutdown()

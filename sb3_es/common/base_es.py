@@ -86,9 +86,12 @@ class BaseES(
         cluster at ``ray_address`` or ``$RAY_ADDRESS``, else a local one)
     :param env_factory: callable returning the gymnasium env each worker builds its slots from; by default
         the training env is rebuilt from its gymnasium spec (with the wrappers the spec recorded)
-    :param ray_address: address of an existing Ray cluster (overrides ``$RAY_ADDRESS``).
-        ``n_workers``, ``worker_backend``, ``env_factory`` and ``ray_address`` are runtime settings: ``save``
-        does not store them; pass them to ``load`` again
+    :param ray_address: address of an existing Ray cluster (overrides ``$RAY_ADDRESS``)
+    :param ray_processes_per_actor: with ``worker_backend="ray"``, worker processes per Ray actor: 1 (default) runs
+        one actor per worker; k > 1 runs ``n_workers / k`` actors of k CPUs each (set k to the CPUs of a node),
+        so the driver sends one request per actor instead of one per worker (docs/scaling.md). The results do
+        not depend on it. ``n_workers``, ``worker_backend``, ``env_factory``, ``ray_address`` and
+        ``ray_processes_per_actor`` are runtime settings: ``save`` does not store them; pass them to ``load`` again
     :param restart_regime: None (one run, the paper's setting), ``"ipop"`` (restart with a doubled population
         when a run stagnates, Auger & Hansen 2005) or ``"bipop"`` (Hansen 2009), see
         :class:`~sb3_es.strategies.RestartStrategy` (whose ``restarts`` counts the restarts so far). Formerly
@@ -131,6 +134,7 @@ class BaseES(
         worker_backend: str = "process",
         env_factory: Callable[[], gym.Env] | None = None,
         ray_address: str | None = None,
+        ray_processes_per_actor: int = 1,
         restart_regime: str | None = None,
         restart_kwargs: dict[str, Any] | None = None,
         max_episode_steps: int | None = None,
@@ -145,6 +149,7 @@ class BaseES(
             fitness_reward_clip=fitness_reward_clip,
             n_workers=n_workers,
             worker_backend=worker_backend,
+            ray_processes_per_actor=ray_processes_per_actor,
             env_factory=env_factory,
         )
         check_restart_regime(restart_regime, restart_kwargs)
@@ -171,6 +176,7 @@ class BaseES(
         self.worker_backend = worker_backend
         self.env_factory = env_factory
         self.ray_address = ray_address
+        self.ray_processes_per_actor = ray_processes_per_actor
         self.restart_regime = restart_regime
         self.restart_kwargs = dict(restart_kwargs or {})
         self.max_episode_steps = max_episode_steps

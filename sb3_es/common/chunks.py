@@ -79,9 +79,30 @@ def chunk_requests(
     :param plan: the generation's sampling plan, whose segments are the chunks (None: send the weights)
     """
     if plan is None:
-        return [("evaluate", (candidates[c], task_seeds[c], obs_rms)) for c in chunks]
+        return [weights_request(candidates[c], task_seeds[c], obs_rms) for c in chunks]
     check_plan(plan, chunks)
-    return [("evaluate_segment", (plan.segment(i), 0, task_seeds[c], obs_rms)) for i, c in enumerate(chunks)]
+    return [segment_request(plan, i, task_seeds[c], obs_rms) for i, c in enumerate(chunks)]
+
+
+def weights_request(weights: np.ndarray, task_seeds: np.ndarray, obs_rms: tuple | None) -> tuple[str, tuple]:
+    """The request of a chunk sent as its candidates' weights.
+
+    :param weights: the chunk's candidates, one row each
+    :param task_seeds: the seed of every episode, one row per candidate of the chunk
+    :param obs_rms: the observation statistics frozen for the generation (None without normalization)
+    """
+    return "evaluate", (weights, task_seeds, obs_rms)
+
+
+def segment_request(plan: SamplingPlan, segment: int, task_seeds: np.ndarray, obs_rms: tuple | None) -> tuple[str, tuple]:
+    """The request of a chunk sent as its segment of the generation's sampling plan (that segment alone: O(n)).
+
+    :param plan: the generation's sampling plan
+    :param segment: the chunk's segment index
+    :param task_seeds: the seed of every episode, one row per candidate of the chunk
+    :param obs_rms: the observation statistics frozen for the generation (None without normalization)
+    """
+    return "evaluate_segment", (plan.segment(segment), 0, task_seeds, obs_rms)
 
 
 def payload_bytes(obj: Any) -> int:

@@ -12,7 +12,7 @@ import warnings
 from collections.abc import Callable, Collection
 from typing import Any, TypeVar
 
-from sb3_es.common.workers import WORKER_BACKENDS
+from sb3_es.common.workers import WORKER_BACKENDS, check_processes_per_actor
 from sb3_es.strategies import RESTART_REGIMES, check_restart_options, resolve_population_size
 from sb3_es.strategies.base import LARGE_POPULATION_SIZE
 
@@ -26,7 +26,9 @@ N_EVAL_EPISODES_WARN = 1_000
 
 
 #: where and how to run, not what was learned: never saved (pass them to ``load`` again), with their defaults
-RUNTIME_SETTINGS: dict[str, Any] = {"n_workers": 1, "worker_backend": "process", "env_factory": None, "ray_address": None}
+RUNTIME_SETTINGS: dict[str, Any] = {
+    "n_workers": 1, "worker_backend": "process", "env_factory": None, "ray_address": None, "ray_processes_per_actor": 1,
+}
 
 #: keywords of the algorithms that were renamed, former name -> name: the former one is still accepted (with a
 #: ``DeprecationWarning``) by the constructor, ``load``, rl-zoo3's hyperparameters and stored optuna trials, and a
@@ -128,7 +130,7 @@ def check_hyperparameters(**values: Any) -> None:
     """Raise a ValueError/TypeError naming the first bad hyperparameter among those given (others are not checked).
 
     :param values: any of ``sigma0``, ``population_size``, ``n_eval_episodes``, ``alive_bonus_offset``,
-        ``fitness_reward_clip``, ``n_workers``, ``worker_backend``, ``env_factory``
+        ``fitness_reward_clip``, ``n_workers``, ``worker_backend``, ``ray_processes_per_actor``, ``env_factory``
     """
     if "sigma0" in values:
         sigma0 = values["sigma0"]
@@ -151,6 +153,8 @@ def check_hyperparameters(**values: Any) -> None:
             raise ValueError(f"n_workers must be an int >= 1, got {n!r}")
     if "worker_backend" in values and values["worker_backend"] not in WORKER_BACKENDS:
         raise ValueError(f"worker_backend must be one of {WORKER_BACKENDS}, got {values['worker_backend']!r}")
+    if "ray_processes_per_actor" in values:
+        check_processes_per_actor(values["ray_processes_per_actor"])
     if values.get("env_factory") is not None and not callable(values["env_factory"]):
         raise TypeError(f"env_factory must be a callable returning a gymnasium env, got {values['env_factory']!r}")
 

@@ -163,8 +163,16 @@ class ProcessWorkerPool:
         :return: the merged results of the workers
         """
         chunks = split_into_chunks(len(candidates), len(self._workers))
-        messages = chunk_requests(chunks, candidates, task_seeds, obs_rms, plan)
-        queue = list(range(len(chunks)))[::-1]
+        return merge_results(self.run_requests(chunk_requests(chunks, candidates, task_seeds, obs_rms, plan)))
+
+    def run_requests(self, messages: list[tuple[str, tuple]]) -> list[tuple]:
+        """Hand out requests to free workers, restarting a worker that dies (its request is sent again).
+
+        :param messages: per chunk, (method of :class:`~sb3_es.common.workers.WorkerState`, arguments), as
+            :func:`~sb3_es.common.chunks.chunk_requests` builds them
+        :return: per request, in order, the method's result tuple
+        """
+        queue = list(range(len(messages)))[::-1]
         results: dict[int, tuple] = {}
         busy: dict[int, int] = {}  # worker -> chunk
         restarts = 0
@@ -207,7 +215,7 @@ class ProcessWorkerPool:
                 if queue:
                     busy[i] = queue.pop()
                     self._send(i, messages[busy[i]])
-        return merge_results([results[k] for k in range(len(chunks))])
+        return [results[k] for k in range(len(messages))]
 
     def _send(self, i: int, message: tuple) -> None:
         data = cloudpickle.dumps(message)

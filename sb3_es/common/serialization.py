@@ -323,8 +323,9 @@ class ESFileMixin:
 
         ``sigma0`` and ``population_size`` given here must agree with the saved strategy (its state was built
         for them; rl-zoo3's ``-i`` passes the YAML values): otherwise a ValueError names the parameter.
-        Runtime settings (``n_workers``, ``worker_backend``, ``env_factory``, ``ray_address``) are not in the
-        file: pass them here to use them (a file saved with them, by ``save(include=...)``, loads with a warning).
+        Runtime settings (``n_workers``, ``worker_backend``, ``env_factory``, ``ray_address``,
+        ``ray_processes_per_actor``) are not in the file: pass them here to use them (a file saved with them, by
+        ``save(include=...)``, loads with a warning).
         Keywords given under a former name (``restarts``, ``clip_reward``) are renamed with a ``DeprecationWarning``.
 
         :param path: path (".zip" tried when missing) or file object

@@ -187,7 +187,19 @@ class WorkerState:
         return self.evaluate(plan.candidates(segment), task_seeds, obs_rms)
 
 
-def _make_worker_pool(backend: str, n_workers: int, spec: WorkerSpec, address: str | None = None) -> Any:
+def check_processes_per_actor(value: object) -> int:
+    """``value`` if it is an int >= 1 (worker processes per Ray actor), else a ValueError naming the parameter.
+
+    :param value: the value given
+    """
+    if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+        raise ValueError(f"ray_processes_per_actor must be an int >= 1, got {value!r}")
+    return value
+
+
+def _make_worker_pool(
+    backend: str, n_workers: int, spec: WorkerSpec, address: str | None = None, processes_per_actor: int = 1
+) -> Any:
     """Create the pool for ``worker_backend`` ("process" or "ray").
 
     :param backend: ``"process"`` (:class:`~sb3_es.common.process_pool.ProcessWorkerPool`) or ``"ray"``
@@ -195,6 +207,7 @@ def _make_worker_pool(backend: str, n_workers: int, spec: WorkerSpec, address: s
     :param n_workers: number of worker processes or Ray actors
     :param spec: what each worker builds
     :param address: Ray cluster address (only with ``"ray"``; None: ``$RAY_ADDRESS`` or a new local instance)
+    :param processes_per_actor: worker processes per Ray actor (only with ``"ray"``)
     :return: the started pool (``n_workers``, ``evaluate``, ``close``)
     """
     if backend == "process":
@@ -204,7 +217,7 @@ def _make_worker_pool(backend: str, n_workers: int, spec: WorkerSpec, address: s
     if backend == "ray":
         from sb3_es.common.ray_pool import RayWorkerPool  # Ray is an optional extra
 
-        return RayWorkerPool(n_workers, spec, address=address)
+        return RayWorkerPool(n_workers, spec, address=address, processes_per_actor=processes_per_actor)
     raise ValueError(f"worker_backend must be one of {WORKER_BACKENDS}, got {backend!r}")
 
 
@@ -220,6 +233,7 @@ class WorkerPoolMixin:
     worker_backend: str
     env_factory: Callable[[], gym.Env] | None
     ray_address: str | None
+    ray_processes_per_actor: int
     restart_regime: str | None
     fitness_reward_clip: float | None
     _episode_bound: int
@@ -250,7 +264,9 @@ class WorkerPoolMixin:
             n_workers = self.n_workers
             if self.restart_regime is None:  # more would get no candidate (restarts can grow the population)
                 n_workers = min(n_workers, self.strategy.population_size)
-            self._worker_pool = _make_worker_pool(self.worker_backend, n_workers, self._worker_spec(), self.ray_address)
+            self._worker_pool = _make_worker_pool(
+                self.worker_backend, n_workers, self._worker_spec(), self.ray_address, self.ray_processes_per_actor
+            )
         return self._worker_pool
 
     def close_workers(self) -> None:
