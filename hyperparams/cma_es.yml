@@ -140,6 +140,9 @@ HalfCheetah-v4:
   population_size: 18
   n_envs: 6
   normalize: "dict(norm_obs=True, norm_reward=False)"
+  # the paper's covariance update (c_mu without the 1/4, h_sigma term subtracted, B and D every generation):
+  # 4352 +- 746 against 3481 +- 758 for the canonical one at 3e6, 10 seeds each (docs/cma_es.md, "Against the paper's code")
+  update_rule: "paper"
 
 # Table stats: 3e6; Table hyper: sigma0 0.05, lambda_cma (4 + floor(3 ln 102) = 17; the runs used 18); 17 x 6 = 102 weights
 # (the -v5 id: same settings as the paper's -v4)
@@ -150,6 +153,9 @@ HalfCheetah-v5:
   population_size: 18
   n_envs: 6
   normalize: "dict(norm_obs=True, norm_reward=False)"
+  # the paper's covariance update (c_mu without the 1/4, h_sigma term subtracted, B and D every generation):
+  # 4352 +- 746 against 3481 +- 758 for the canonical one at 3e6, 10 seeds each (docs/cma_es.md, "Against the paper's code")
+  update_rule: "paper"
 
 # Table stats: 2e6; Table hyper: sigma0 0.05, lambda_def (102/2 = 51; the runs used 52); 102 weights; healthy bonus 1 removed
 Walker2d-v4:

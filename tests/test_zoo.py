@@ -359,9 +359,32 @@ def test_every_env_id_exists():
     assert sum(e.startswith("ALE/") for e in seen) == 9
 
 
+def _without_update_rules(body):
+    """A YAML body without its ``update_rule`` lines and the comment lines right above them (CMA-ES's alone)."""
+    kept = []
+    for line in body.splitlines(keepends=True):
+        if line.startswith("  update_rule: "):
+            while kept and kept[-1].startswith("  # "):
+                kept.pop()
+            continue
+        kept.append(line)
+    return "".join(kept)
+
+
 def test_three_yaml_files_share_the_paper_settings():
-    bodies = [(HYPERPARAMS / f"{algo}.yml").read_text().split("\n", 1)[1] for algo in ALGOS]
+    # the same but for CMA-ES's update_rule entries (test_cma_es_uses_the_paper_update_on_halfcheetah_only)
+    bodies = [_without_update_rules((HYPERPARAMS / f"{algo}.yml").read_text().split("\n", 1)[1]) for algo in ALGOS]
     assert bodies[0] == bodies[1] == bodies[2]
+
+
+def test_cma_es_uses_the_paper_update_on_halfcheetah_only():
+    # the paper's update beat the canonical one on HalfCheetah-v4 and was level on Hopper, Walker2d and
+    # BipedalWalker (docs/cma_es.md): the canonical update (CMAES's default) stays there and everywhere else
+    entries = yaml.safe_load((HYPERPARAMS / "cma_es.yml").read_text())
+    paper = {env_id for env_id, params in entries.items() if "update_rule" in params}
+    assert paper == {"HalfCheetah-v4", "HalfCheetah-v5"}
+    assert {entries[env_id]["update_rule"] for env_id in paper} == {"paper"}
+    assert inspect.signature(zoo.ZOO_ALGOS["cma_es"].__init__).parameters["update_rule"].default == "canonical"
 
 
 def test_fallback_entries():
