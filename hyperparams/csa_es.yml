@@ -89,6 +89,9 @@ BipedalWalker-v3:
   n_envs: 8
   normalize: "dict(norm_obs=True, norm_reward=False)"
   fitness_reward_clip: 1.0
+  # actions clipped to the bounds instead of tanh, as the paper's code does on this task: 243 +- 15 (CSA-ES) and
+  # 234 +- 17 (sep-CMA-ES) against 208 +- 69 and 155 +- 85 with tanh, 3 seeds (docs/results/NOTES.md, "Ablations")
+  policy_kwargs: "dict(squash_output=False)"
 
 # MuJoCo. Table stats: 5e5; Table hyper: sigma0 0.1, lambda 4; 8 x 2 = 16 weights
 Swimmer-v4:

@@ -359,11 +359,16 @@ def test_every_env_id_exists():
     assert sum(e.startswith("ALE/") for e in seen) == 9
 
 
-def _without_update_rules(body):
-    """A YAML body without its ``update_rule`` lines and the comment lines right above them (CMA-ES's alone)."""
+#: keys of one algorithm's YAML that the others do not have (with the comment lines right above them): CMA-ES's update
+#: rule on HalfCheetah, the clipped (identity) output of CSA-ES and sep-CMA-ES on BipedalWalker
+OWN_KEYS = {"cma_es": ("  update_rule: ",), "csa_es": ("  policy_kwargs: ",), "sep_cma_es": ("  policy_kwargs: ",)}
+
+
+def _without_own_keys(algo, body):
+    """A YAML body without ``algo``'s own keys (:data:`OWN_KEYS`) and the comment lines right above them."""
     kept = []
     for line in body.splitlines(keepends=True):
-        if line.startswith("  update_rule: "):
+        if line.startswith(OWN_KEYS[algo]):
             while kept and kept[-1].startswith("  # "):
                 kept.pop()
             continue
@@ -372,9 +377,16 @@ def _without_update_rules(body):
 
 
 def test_three_yaml_files_share_the_paper_settings():
-    # the same but for CMA-ES's update_rule entries (test_cma_es_uses_the_paper_update_on_halfcheetah_only)
-    bodies = [_without_update_rules((HYPERPARAMS / f"{algo}.yml").read_text().split("\n", 1)[1]) for algo in ALGOS]
+    bodies = [_without_own_keys(algo, (HYPERPARAMS / f"{algo}.yml").read_text().split("\n", 1)[1]) for algo in ALGOS]
     assert bodies[0] == bodies[1] == bodies[2]
+
+
+def test_bipedalwalker_output_is_clipped_for_csa_and_sep_and_tanh_for_cma():
+    # identity-and-clip (the paper's code) measured better for CSA-ES and sep-CMA-ES, not for CMA-ES (NOTES.md)
+    for algo in ALGOS:
+        entries = yaml.safe_load((HYPERPARAMS / f"{algo}.yml").read_text())
+        clipped = {env_id for env_id, params in entries.items() if "squash_output=False" in params.get("policy_kwargs", "")}
+        assert clipped == (set() if algo == "cma_es" else {"BipedalWalker-v3"}), algo
 
 
 def test_cma_es_uses_the_paper_update_on_halfcheetah_only():
