@@ -207,17 +207,17 @@ def test_ray_backend_matches_in_process():
 
 
 # ---------------------------------------------------------------------------------------------- sampling plans
-class _BytesSent(BaseCallback):
-    """The pool's ``bytes_sent`` at the end of every generation (the pool is gone when ``learn`` returns; None
-    in-process)."""
+class _PoolReadings(BaseCallback):
+    """``read(pool)`` of the model's worker pool at the end of every generation (``readings``; the pool is gone when
+    ``learn`` returns; None in-process)."""
 
-    def __init__(self):
+    def __init__(self, read):
         super().__init__()
-        self.sent = []
+        self.read, self.readings = read, []
 
     def _on_rollout_end(self):
         pool = self.model._worker_pool
-        self.sent.append(None if pool is None else pool.bytes_sent)
+        self.readings.append(None if pool is None else self.read(pool))
 
     def _on_step(self):
         return True
@@ -228,9 +228,9 @@ def _train_pendulum(algo, n_workers, plans=True, monkeypatch=None, **kwargs):
     monkeypatch.setattr(chunks, "SEND_SAMPLING_PLANS", plans)
     model = algo("LinearPolicy", normalized_env(n_envs=3), population_size=10, seed=7, n_workers=n_workers,
                  policy_kwargs=dict(net_arch=[32]), **kwargs)  # fmt: skip
-    sent = _BytesSent()
+    sent = _PoolReadings(lambda pool: pool.bytes_sent)
     model.learn(3000, callback=sent)
-    return model, sent.sent
+    return model, sent.readings
 
 
 def _assert_same(model, reference):
@@ -281,21 +281,6 @@ def test_ray_sampling_plans_train_as_in_process(monkeypatch):
         ray.shutdown()
 
 
-class _PoolShape(BaseCallback):
-    """(actors, workers, worker processes per actor) of the model's pool at the end of every generation."""
-
-    def __init__(self):
-        super().__init__()
-        self.shapes = []
-
-    def _on_rollout_end(self):
-        pool = self.model._worker_pool
-        self.shapes.append((len(pool._actors), pool.n_workers, list(pool._sizes)))
-
-    def _on_step(self):
-        return True
-
-
 @pytest.mark.slow
 @pytest.mark.ray
 def test_ray_actors_with_worker_processes_train_as_in_process(monkeypatch, tmp_path):
@@ -305,12 +290,13 @@ def test_ray_actors_with_worker_processes_train_as_in_process(monkeypatch, tmp_p
         # CSA-ES sends sampling plans, CMA-ES weights; 5 workers as actors of 2, 2 and 1 processes
         for algo in (CSAES, CMAES):
             reference, _ = _train_pendulum(algo, 1, monkeypatch=monkeypatch)
-            shape = _PoolShape()
+            # (actors, workers, worker processes per actor)
+            shape = _PoolReadings(lambda pool: (len(pool._actors), pool.n_workers, list(pool._sizes)))
             model = algo("LinearPolicy", normalized_env(n_envs=3), population_size=10, seed=7, n_workers=5,
                          worker_backend="ray", ray_processes_per_actor=2, policy_kwargs=dict(net_arch=[32]))  # fmt: skip
             model.learn(3000, callback=shape)
             _assert_same(model, reference)
-            assert shape.shapes[0] == (3, 5, [2, 2, 1])
+            assert shape.readings[0] == (3, 5, [2, 2, 1])
         # a worker process that dies inside an actor is replaced, its chunk evaluated again
         marker = str(tmp_path / "killed")
         reference = CSAES("LinearPolicy", make_vec_env("CartPole-v1", n_envs=2), population_size=6, seed=2)

@@ -55,10 +55,6 @@ class NodeWorkers:
             requests = [segment_request(plan, i, seeds, obs_rms) for i, seeds in chunk_args]
         return self.pool.run_requests(requests)
 
-    def pids(self) -> list[int]:
-        """Process ids of the worker processes."""
-        return self.pool.pids
-
 
 class RayWorkerPool:
     """Ray actors that keep their environments between generations (one per worker, or one per group of
