@@ -58,6 +58,7 @@ def test_ray_scaling_benchmark_with_worker_processes_in_actors(monkeypatch, caps
     args = ["--workers", "2", "3", "--processes-per-actor", "2", "--envs", "humanoid", "--population-sizes", "128",
             "--algos", "csa_es", "--generations", "1", "--episode-steps", "3", "--sleep", "0.0005"]  # fmt: skip
     monkeypatch.setattr(sys, "argv", [str(SCRIPT), *args])
+    before = set(psutil.Process().children(recursive=True))  # earlier tests' forkserver or resource tracker
     with pytest.raises(SystemExit) as exit_info:
         runpy.run_path(str(SCRIPT), run_name="__main__")
     assert exit_info.value.code == 0
@@ -66,4 +67,4 @@ def test_ray_scaling_benchmark_with_worker_processes_in_actors(monkeypatch, caps
     assert any(line.startswith("# humanoid: 3 workers in 2 actors of 2 processes") for line in lines)
     assert lines[-1].startswith("ray scaling: 3 workers: efficiency csa_es ")
     assert not ray.is_initialized() and _ray_children() == []
-    assert psutil.Process().children(recursive=True) == []  # no worker process of the actors is left
+    assert set(psutil.Process().children(recursive=True)) - before == set()  # no worker process of the actors is left
