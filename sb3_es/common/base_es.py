@@ -100,6 +100,10 @@ class BaseES(
         ``stagnation_generations``, ... see :data:`~sb3_es.strategies.RESTART_OPTIONS`), with ``target_return``
         (no restart once a candidate's training fitness reached it, e.g. 500 on CartPole) in place of the
         strategy's ``target_fitness``; only with ``restart_regime``
+    :param reevaluate_best_after: re-evaluate the best candidate (``n_eval_episodes`` episodes, with the candidates of
+        a generation) when no generation has replaced it for more than this many generations, and keep the new
+        fitness in its place (:mod:`~sb3_es.common.best_candidate`); the paper's code uses 5. None (default): never.
+        The re-evaluation's steps count as training steps
     :param max_episode_steps: truncate every episode after this many steps (as a TimeLimit would), in addition
         to the env's own TimeLimit; None (default): the env's TimeLimit, and for an env without one
         ``DEFAULT_MAX_EPISODE_STEPS`` (100000) with a warning, so that ``learn`` always returns
@@ -138,6 +142,7 @@ class BaseES(
         restart_regime: str | None = None,
         restart_kwargs: dict[str, Any] | None = None,
         max_episode_steps: int | None = None,
+        reevaluate_best_after: int | None = None,
         _init_setup_model: bool = True,
     ) -> None:
         # check cheap hyperparameters before any environment is built
@@ -151,6 +156,7 @@ class BaseES(
             worker_backend=worker_backend,
             ray_processes_per_actor=ray_processes_per_actor,
             env_factory=env_factory,
+            reevaluate_best_after=reevaluate_best_after,
         )
         check_restart_regime(restart_regime, restart_kwargs)
         warn_unusual_hyperparameters(sigma0, n_eval_episodes)
@@ -180,6 +186,9 @@ class BaseES(
         self.restart_regime = restart_regime
         self.restart_kwargs = dict(restart_kwargs or {})
         self.max_episode_steps = max_episode_steps
+        self.reevaluate_best_after = None if reevaluate_best_after is None else int(reevaluate_best_after)
+        self._best_unchanged_generations = 0
+        self.n_best_reevaluations = 0
         #: episodes (cumulative) with a non-finite observation: kept out of VecNormalize, their candidate ranks worst
         self.n_non_finite_obs_episodes = 0
         self._episode_bound = DEFAULT_MAX_EPISODE_STEPS
@@ -304,6 +313,9 @@ class BaseES(
         """
         assert self.env is not None
         candidates, plan = self._ask_for_workers() if self.n_workers > 1 else (self.strategy.ask(), None)
+        reevaluate = self._best_reevaluation_due()
+        if reevaluate:  # one more row, after the candidates (its weights are sent: no sampling plan)
+            candidates, plan = np.vstack([candidates, self.best_candidate]), None
         task_seeds = self._episode_rng.integers(0, 2**31 - 1, size=(len(candidates), self.n_eval_episodes))
         vec_normalize = self.get_vec_normalize_env()
         obs_rms = obs_statistics_snapshot(vec_normalize)  # frozen for the whole generation
@@ -320,7 +332,7 @@ class BaseES(
             steps.finish(result.completed)
         callback.on_rollout_end()
         non_finite = None if steps.dropped else self._drop_non_finite_obs(result)
-        return Generation(candidates, result, obs_rms, vec_normalize, non_finite, steps.dropped, steps.stopped)
+        return Generation(candidates, result, obs_rms, vec_normalize, non_finite, steps.dropped, steps.stopped, reevaluate)
 
     def train(self, generation: Generation) -> None:
         """Tell the strategy a collected generation, then merge its observations into the VecNormalize statistics.
@@ -342,8 +354,11 @@ class BaseES(
         fitness = result.fitness(self.alive_bonus_offset)
         if generation.non_finite_obs is not None:
             fitness = np.where(generation.non_finite_obs, np.nan, fitness)  # ranked worst by the strategy
+        reevaluated = None
+        if generation.reevaluated_best:  # the last row is the best candidate's re-evaluation
+            candidates, fitness, reevaluated = candidates[:-1], fitness[:-1], float(fitness[-1])
         self.strategy.tell(candidates, -fitness)  # strategies minimize; non-finite fitness ranks worst
-        self._update_best_candidate(candidates, fitness, generation.obs_rms)
+        self._update_best_candidate(candidates, fitness, generation.obs_rms, reevaluated)
         self.policy.set_flat_parameters(self.strategy.mean)
         self._pending_episodes.flush_into(self.ep_info_buffer, self.ep_success_buffer, result)  # type: ignore[arg-type]
         count_episodes(self, result.returns.size)

@@ -1,10 +1,21 @@
 """The best candidate of a training run: the highest finite training fitness any candidate reached, its weights, and
-the observation statistics its fitness was measured with (:class:`BestCandidateMixin`). No ES math lives here.
+the observation statistics its fitness was measured with (:class:`BestCandidateMixin`), and its optional
+re-evaluation (``reevaluate_best_after``). No ES math lives here.
+
+A candidate's training fitness is one noisy measurement (``n_eval_episodes`` episodes from random initial states): the
+best of thousands of such measurements is mostly the luckiest, and without a re-evaluation it stays the best candidate
+for the rest of the run. The paper's code (Wong et al., arXiv:2402.06912, 2024) re-evaluates a best candidate that no
+generation has replaced for more than 5 generations and keeps the new measurement in place of the old one, so that a
+lucky one gives way to the candidates that are really better. ``reevaluate_best_after=k`` does the same: the
+re-evaluation is one more row of the generation (the best candidate's weights, ``n_eval_episodes`` seeded episodes,
+the generation's frozen observation statistics), evaluated with the candidates but not told to the strategy; its steps
+are training steps (counted in ``num_timesteps``, seen by the callbacks, merged into the VecNormalize statistics).
 """
 
 from __future__ import annotations
 
 import copy
+import math
 
 import numpy as np
 from stable_baselines3.common.running_mean_std import RunningMeanStd
@@ -21,14 +32,36 @@ class BestCandidateMixin:
     best_candidate: np.ndarray | None
     best_fitness: float
     best_candidate_obs_rms: RunningMeanStd | None
+    reevaluate_best_after: int | None
+    #: re-evaluations of the best candidate so far (logged as ``train/best_reevaluations``)
+    n_best_reevaluations: int
+    #: generations since the best candidate was last set or re-evaluated
+    _best_unchanged_generations: int
 
-    def _update_best_candidate(self, candidates: np.ndarray, fitness: np.ndarray, obs_rms: ObsMoments | None) -> None:
+    def _best_reevaluation_due(self) -> bool:
+        """Whether the coming generation re-evaluates the best candidate: it has been unchanged for more than
+        ``reevaluate_best_after`` generations once this one ends (the paper's code: 5)."""
+        k = self.reevaluate_best_after
+        return k is not None and self.best_candidate is not None and self._best_unchanged_generations >= k
+
+    def _update_best_candidate(
+        self, candidates: np.ndarray, fitness: np.ndarray, obs_rms: ObsMoments | None, reevaluated: float | None = None
+    ) -> None:
         """Keep the generation's best candidate if its fitness beats ``best_fitness`` (NaN and +-inf never do).
 
         :param candidates: the generation's candidates, one row each
         :param fitness: their training fitness (NaN for a candidate with a non-finite observation)
         :param obs_rms: the observation statistics frozen for the generation (None without normalization)
+        :param reevaluated: the best candidate's fitness measured again in this generation (with ``obs_rms``), which
+            replaces ``best_fitness`` before the comparison (a non-finite one: -inf, any finite fitness beats it);
+            None: no re-evaluation
         """
+        self._best_unchanged_generations += 1
+        if reevaluated is not None:
+            self.best_fitness = float(reevaluated) if math.isfinite(reevaluated) else -math.inf
+            self.best_candidate_obs_rms = running_mean_std(obs_rms)
+            self._best_unchanged_generations = 0
+            self.n_best_reevaluations += 1
         finite = np.isfinite(fitness)
         if finite.any():
             best = int(np.argmax(np.where(finite, fitness, -np.inf)))
@@ -36,6 +69,7 @@ class BestCandidateMixin:
                 self.best_fitness = float(fitness[best])
                 self.best_candidate = candidates[best].copy()
                 self.best_candidate_obs_rms = running_mean_std(obs_rms)
+                self._best_unchanged_generations = 0
 
     def policy_from_weights(self, weights: np.ndarray) -> LinearPolicy:
         """A copy of the policy with the given flat weights (e.g. ``model.best_candidate``).

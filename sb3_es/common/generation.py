@@ -41,6 +41,8 @@ class Generation:
     :param non_finite_obs: per candidate, whether an episode had a non-finite observation (None: none had)
     :param dropped: a callback stopped training before the generation's last callback step: it is not told
     :param stopped: a callback stopped training (the generation is told unless ``dropped``)
+    :param reevaluated_best: the last row of ``candidates`` is the best candidate, re-evaluated (not told to the
+        strategy; ``reevaluate_best_after``)
     """
 
     candidates: np.ndarray
@@ -50,6 +52,7 @@ class Generation:
     non_finite_obs: np.ndarray | None = None
     dropped: bool = False
     stopped: bool = False
+    reevaluated_best: bool = False
 
 
 class GenerationGuardMixin:

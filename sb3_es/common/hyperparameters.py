@@ -130,7 +130,8 @@ def check_hyperparameters(**values: Any) -> None:
     """Raise a ValueError/TypeError naming the first bad hyperparameter among those given (others are not checked).
 
     :param values: any of ``sigma0``, ``population_size``, ``n_eval_episodes``, ``alive_bonus_offset``,
-        ``fitness_reward_clip``, ``n_workers``, ``worker_backend``, ``ray_processes_per_actor``, ``env_factory``
+        ``fitness_reward_clip``, ``n_workers``, ``worker_backend``, ``ray_processes_per_actor``, ``env_factory``,
+        ``reevaluate_best_after``
     """
     if "sigma0" in values:
         sigma0 = values["sigma0"]
@@ -155,6 +156,10 @@ def check_hyperparameters(**values: Any) -> None:
         raise ValueError(f"worker_backend must be one of {WORKER_BACKENDS}, got {values['worker_backend']!r}")
     if "ray_processes_per_actor" in values:
         check_processes_per_actor(values["ray_processes_per_actor"])
+    if values.get("reevaluate_best_after") is not None:
+        k = values["reevaluate_best_after"]
+        if isinstance(k, bool) or not isinstance(k, numbers.Integral) or k < 0:
+            raise ValueError(f"reevaluate_best_after must be an int >= 0 or None, got {k!r}")
     if values.get("env_factory") is not None and not callable(values["env_factory"]):
         raise TypeError(f"env_factory must be a callable returning a gymnasium env, got {values['env_factory']!r}")
 

@@ -93,6 +93,8 @@ class TrainingLogsMixin:
     ep_success_buffer: deque | None
     best_fitness: float
     n_non_finite_obs_episodes: int
+    reevaluate_best_after: int | None
+    n_best_reevaluations: int
     _last_fitness: np.ndarray | None
 
     def dump_logs(self) -> None:
@@ -109,6 +111,8 @@ class TrainingLogsMixin:
         for name, value in _fitness_summary(self._last_fitness).items():
             logger.record(f"train/fitness_{name}", value)
         logger.record("train/best_fitness", self.best_fitness)
+        if self.reevaluate_best_after is not None:
+            logger.record("train/best_reevaluations", self.n_best_reevaluations)
         logger.record("train/sigma", strategy.sigma)
         logger.record("train/generation", strategy.generation)
         logger.record("train/population_size", strategy.population_size)
