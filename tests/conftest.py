@@ -12,6 +12,7 @@ import signal
 import gymnasium as gym
 import numpy as np
 import psutil
+import pytest
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.vec_env import VecNormalize
@@ -22,6 +23,17 @@ RENAMED = [
     ("restarts", "restart_regime", "ipop", {"restart_kwargs": {"stagnation_generations": 1}}),
     ("clip_reward", "fitness_reward_clip", 1.0, {}),
 ]
+
+
+@pytest.fixture(autouse=True)
+def _signal_handlers_restored():
+    """Every test ends with the SIGTERM and SIGINT handlers it started with: a test that starts Ray itself (as a user
+    would) leaves ray.init's SIGTERM handler behind, and later tests assert the default one."""
+    handlers = {signum: signal.getsignal(signum) for signum in (signal.SIGTERM, signal.SIGINT)}
+    yield
+    for signum, handler in handlers.items():
+        if handler is not None and signal.getsignal(signum) is not handler:
+            signal.signal(signum, handler)
 
 
 def normalized_env(env_id="Pendulum-v1", n_envs=2):

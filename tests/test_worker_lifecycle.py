@@ -222,8 +222,10 @@ class _RaySockets(BaseCallback):
     def __init__(self):
         super().__init__()
         self.before = {p.pid for p in psutil.Process().children(recursive=True)}  # e.g. a forkserver of earlier tests
+        self.sigterm_handlers = []
 
     def _on_rollout_end(self):
+        self.sigterm_handlers.append(signal.getsignal(signal.SIGTERM))
         me = psutil.Process()
         self.children = [p for p in me.children(recursive=True) if p.pid not in self.before]  # Ray's processes
         self.sockets = _listening([me, *self.children])
@@ -239,11 +241,15 @@ def test_local_ray_listens_on_loopback_only_and_is_shut_down_after_learn(monkeyp
     monkeypatch.delenv("RAY_ADDRESS", raising=False)
     assert not ray.is_initialized()
     probe = _RaySockets()
+    handlers = {signum: signal.getsignal(signum) for signum in (signal.SIGTERM, signal.SIGINT)}
     model = CSAES("LinearPolicy", "CartPole-v1", population_size=4, n_workers=2, worker_backend="ray", seed=0)
     try:
         model.learn(300, callback=probe)
+        assert {signum: signal.getsignal(signum) for signum in handlers} == handlers
     finally:
         ray.shutdown()
+    # ray.init installs a SIGTERM handler (sys.exit): inside learn, learn's own (SIGTERM -> KeyboardInterrupt) stays
+    assert probe.sigterm_handlers and all("sigterm_as_interrupt" in h.__qualname__ for h in probe.sigterm_handlers)
     assert len(probe.sockets) >= 3, probe.sockets  # GCS, raylet, workers
     assert {addr.ip for _, addr in probe.sockets} <= LOOPBACK_IPS, probe.sockets
     assert not any(name.startswith("dashboard") for name, _ in probe.sockets)

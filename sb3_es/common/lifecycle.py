@@ -253,6 +253,17 @@ def init_ray(ray: Any, address: str | None, num_cpus: int) -> bool:
             _ray_users += 1
             return True
         return False  # the user's: leave it alone
+    handlers = _signal_handlers()
+    try:
+        _start_ray(ray, address, num_cpus)
+    finally:
+        _restore_signal_handlers(handlers)
+    _ray_users = 1
+    return True
+
+
+def _start_ray(ray: Any, address: str | None, num_cpus: int) -> None:
+    """:func:`init_ray`'s ``ray.init`` (connect, or start a local instance on 127.0.0.1)."""
     if address:
         host = check_ray_address(address)
         with _keep_loopback(host in LOOPBACK):  # a cluster on 127.0.0.1 is reached there, not at the public IP
@@ -267,8 +278,25 @@ def init_ray(ray: Any, address: str | None, num_cpus: int) -> bool:
                 f"The local Ray instance would listen on {node_ip}, not only on 127.0.0.1. Start Ray yourself with "
                 "the settings of your network (`ray start --head --node-ip-address=...`) and pass ray_address."
             )
-    _ray_users = 1
-    return True
+
+
+def _signal_handlers() -> dict[int, Any]:
+    """The Python-level handlers of SIGTERM and SIGINT (none outside the main thread, where they cannot be set)."""
+    if threading.current_thread() is not threading.main_thread():
+        return {}
+    return {signum: signal.getsignal(signum) for signum in (signal.SIGTERM, signal.SIGINT)}
+
+
+def _restore_signal_handlers(handlers: dict[int, Any]) -> None:
+    """Put back the handlers ``ray.init`` replaced: it installs a SIGTERM handler (a ``sys.exit``) that would take the
+    place of :func:`sigterm_as_interrupt`'s inside ``learn`` (a SIGTERM then lost the generation instead of stopping
+    it as Ctrl-C does) and that ``ray.shutdown`` leaves behind. Handlers not set from Python (None) stay as they are.
+
+    :param handlers: the handlers from :func:`_signal_handlers` before ``ray.init``
+    """
+    for signum, handler in handlers.items():
+        if handler is not None and signal.getsignal(signum) is not handler:
+            signal.signal(signum, handler)
 
 
 @contextlib.contextmanager
