@@ -86,6 +86,25 @@ def test_the_best_is_reevaluated_after_k_unchanged_generations():
     assert model.best_fitness == -1.0
 
 
+@pytest.mark.parametrize("n_workers", [1, 2])
+def test_reevaluation_changes_which_candidate_is_best_but_not_the_search(n_workers):
+    # Pendulum: 200-step episodes, 5 candidates; with k = 0 generations 2-5 have a 6th row: 5 generations either way
+    plain = CSAES("LinearPolicy", normalized_env(), population_size=5, seed=4, n_workers=n_workers)
+    plain.learn(5 * 1000)
+    reevaluating = CSAES("LinearPolicy", normalized_env(), population_size=5, seed=4, n_workers=n_workers,
+                         reevaluate_best_after=0)  # fmt: skip
+    reevaluating.learn(1000 + 4 * 1200)
+    assert reevaluating.strategy.generation == plain.strategy.generation == 5
+    assert reevaluating.n_best_reevaluations == 4 and reevaluating.num_timesteps == plain.num_timesteps + 4 * 200
+    np.testing.assert_array_equal(reevaluating.strategy.mean, plain.strategy.mean)
+    assert reevaluating.strategy.sigma == plain.strategy.sigma
+    for a, b in [(reevaluating.get_env().obs_rms, plain.get_env().obs_rms)]:
+        np.testing.assert_array_equal(a.mean, b.mean)
+        np.testing.assert_array_equal(a.var, b.var)
+        assert a.count == b.count
+    np.testing.assert_array_equal(reevaluating._last_fitness, plain._last_fitness)
+
+
 @pytest.mark.parametrize("algo", [CSAES, SepCMAES, CMAES])
 def test_reevaluation_gives_the_same_training_on_one_and_two_workers(algo):
     models = []

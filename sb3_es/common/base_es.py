@@ -103,7 +103,8 @@ class BaseES(
     :param reevaluate_best_after: re-evaluate the best candidate (``n_eval_episodes`` episodes, with the candidates of
         a generation) when no generation has replaced it for more than this many generations, and keep the new
         fitness in its place (:mod:`~sb3_es.common.best_candidate`); the paper's code uses 5. None (default): never.
-        The re-evaluation's steps count as training steps
+        It changes only which candidate is the best, not the search (its episodes have their own seeds and stay out
+        of the VecNormalize statistics); its steps count in ``num_timesteps``
     :param max_episode_steps: truncate every episode after this many steps (as a TimeLimit would), in addition
         to the env's own TimeLimit; None (default): the env's TimeLimit, and for an env without one
         ``DEFAULT_MAX_EPISODE_STEPS`` (100000) with a warning, so that ``learn`` always returns
@@ -189,6 +190,7 @@ class BaseES(
         self.reevaluate_best_after = None if reevaluate_best_after is None else int(reevaluate_best_after)
         self._best_unchanged_generations = 0
         self.n_best_reevaluations = 0
+        self._reevaluation_entropy: int | None = None
         #: episodes (cumulative) with a non-finite observation: kept out of VecNormalize, their candidate ranks worst
         self.n_non_finite_obs_episodes = 0
         self._episode_bound = DEFAULT_MAX_EPISODE_STEPS
@@ -211,7 +213,7 @@ class BaseES(
         self.set_random_seed(self.seed)
         self.policy = self.policy_class(self.observation_space, self.action_space, **self.policy_kwargs)
         self.policy = self.policy.to(self.device)
-        strategy_seed, episode_seed = np.random.SeedSequence(self.seed).spawn(2)
+        strategy_seed, episode_seed, reevaluation_seed = np.random.SeedSequence(self.seed).spawn(3)
         strategy_args = (self.policy.n_params, self.sigma0)
         strategy_kwargs = dict(
             population_size=self.population_size,
@@ -227,6 +229,8 @@ class BaseES(
                 **strategy_restart_options(self.restart_kwargs), strategy_options=options,
             )
         self._episode_rng = np.random.default_rng(episode_seed)
+        if self._reevaluation_entropy is None:  # kept from the file when loading
+            self._reevaluation_entropy = int(reevaluation_seed.generate_state(1)[0])
         warn_population_and_workers(self.strategy.population_size, self.n_workers, self.restart_regime, self.worker_backend)
 
     def _strategy_options(self) -> dict[str, Any]:
@@ -313,10 +317,11 @@ class BaseES(
         """
         assert self.env is not None
         candidates, plan = self._ask_for_workers() if self.n_workers > 1 else (self.strategy.ask(), None)
+        task_seeds = self._episode_rng.integers(0, 2**31 - 1, size=(len(candidates), self.n_eval_episodes))
         reevaluate = self._best_reevaluation_due()
         if reevaluate:  # one more row, after the candidates (its weights are sent: no sampling plan)
             candidates, plan = np.vstack([candidates, self.best_candidate]), None
-        task_seeds = self._episode_rng.integers(0, 2**31 - 1, size=(len(candidates), self.n_eval_episodes))
+            task_seeds = np.vstack([task_seeds, self._reevaluation_seeds()])
         vec_normalize = self.get_vec_normalize_env()
         obs_rms = obs_statistics_snapshot(vec_normalize)  # frozen for the whole generation
         callback.on_rollout_start()
@@ -345,7 +350,7 @@ class BaseES(
         """
         with deferred_interrupt():
             self._tell(generation)
-            update_obs_statistics(generation.vec_normalize, generation.result)
+            update_obs_statistics(generation.vec_normalize, generation.statistics_result())
 
     def _tell(self, generation: Generation) -> None:
         """The strategy's update with the generation's fitness; the best candidate, the policy (the new mean), the

@@ -7,15 +7,19 @@ best of thousands of such measurements is mostly the luckiest, and without a re-
 for the rest of the run. The paper's code (Wong et al., arXiv:2402.06912, 2024) re-evaluates a best candidate that no
 generation has replaced for more than 5 generations and keeps the new measurement in place of the old one, so that a
 lucky one gives way to the candidates that are really better. ``reevaluate_best_after=k`` does the same: the
-re-evaluation is one more row of the generation (the best candidate's weights, ``n_eval_episodes`` seeded episodes,
-the generation's frozen observation statistics), evaluated with the candidates but not told to the strategy; its steps
-are training steps (counted in ``num_timesteps``, seen by the callbacks, merged into the VecNormalize statistics).
+re-evaluation is one more row of the generation (the best candidate's weights, ``n_eval_episodes`` episodes, the
+generation's frozen observation statistics), evaluated with the candidates but not told to the strategy. It changes
+nothing of the search: its episodes have their own seeds (from the model's seed and the generation, not from the
+episode RNG of the candidates) and its observations stay out of the VecNormalize statistics, so the strategy follows
+the run without re-evaluation generation by generation; only which candidate is the best differs. Its steps are
+environment steps all the same: counted in ``num_timesteps`` and seen by the callbacks.
 """
 
 from __future__ import annotations
 
 import copy
 import math
+from typing import Any
 
 import numpy as np
 from stable_baselines3.common.running_mean_std import RunningMeanStd
@@ -37,12 +41,23 @@ class BestCandidateMixin:
     n_best_reevaluations: int
     #: generations since the best candidate was last set or re-evaluated
     _best_unchanged_generations: int
+    #: seeds the re-evaluations' episodes (with the generation), apart from the candidates' episode RNG
+    _reevaluation_entropy: int | None
+    n_eval_episodes: int
+    strategy: Any
 
     def _best_reevaluation_due(self) -> bool:
         """Whether the coming generation re-evaluates the best candidate: it has been unchanged for more than
         ``reevaluate_best_after`` generations once this one ends (the paper's code: 5)."""
         k = self.reevaluate_best_after
         return k is not None and self.best_candidate is not None and self._best_unchanged_generations >= k
+
+    def _reevaluation_seeds(self) -> np.ndarray:
+        """The reset seeds of the coming generation's re-evaluation, (1, ``n_eval_episodes``): drawn from the
+        model's seed and the generation, not from the candidates' episode RNG, so the candidates' episodes are those
+        of a run without re-evaluation."""
+        rng = np.random.default_rng([self._reevaluation_entropy, self.strategy.generation])
+        return rng.integers(0, 2**31 - 1, size=(1, self.n_eval_episodes))
 
     def _update_best_candidate(
         self, candidates: np.ndarray, fitness: np.ndarray, obs_rms: ObsMoments | None, reevaluated: float | None = None

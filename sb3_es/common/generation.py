@@ -7,6 +7,7 @@ applied by ``train``). No ES math lives here.
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 from collections.abc import Iterator
 from dataclasses import dataclass
 from typing import Any
@@ -53,6 +54,16 @@ class Generation:
     dropped: bool = False
     stopped: bool = False
     reevaluated_best: bool = False
+
+    def statistics_result(self) -> RolloutResult:
+        """The rollouts whose observations enter the VecNormalize statistics: all but the best candidate's
+        re-evaluation (whose tasks, the last ones, get count 0), so that re-evaluating changes no statistics."""
+        moments = self.result.obs_moments
+        if not self.reevaluated_best or moments is None:
+            return self.result
+        counts = moments[0].copy()
+        counts[-self.result.returns.shape[1] :] = 0
+        return dataclasses.replace(self.result, obs_moments=(counts, *moments[1:]))
 
 
 class GenerationGuardMixin:
