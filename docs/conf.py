@@ -68,12 +68,14 @@ NAVIGATION: dict[str, list[tuple[str | None, str]]] = {
     "results/README": [
         ("Notes on the results", "results/NOTES"),
         ("With restarts: IPOP", "results/restarts/README"),
+        ("Atari at a reduced budget (1e6 steps)", "results/reduced_budget/README"),
         ("Ablation: BipedalWalker without reward clipping", "results/ablations/bipedal_noclip/README"),
         (None, "results/ablations/stack_2026-12-13/README"),
         ("Ablation: CMA-ES with the paper's update", "results/ablations/cma_update_paper/README"),
         ("Ablation: CMA-ES with the canonical update", "results/ablations/cma_update_canonical/README"),
         ("Ablation: BipedalWalker with clipped output", "results/ablations/bipedal_identity/README"),
         ("Ablation: BipedalWalker with tanh output", "results/ablations/bipedal_tanh/README"),
+        ("Ablation: re-evaluation of the best candidate", "results/ablations/reevaluate_best/README"),
     ],
     "results/restarts/README": [
         ("IPOP restarting from the best candidate", "results/restarts/ipop_best/README"),
