@@ -66,3 +66,44 @@ def _episodes_ignore_seed(env: gym.Env) -> bool:
         return False
     frameskip = getattr(unwrapped, "_frameskip", None)  # ale-py's AtariEnv: an int, or a (low, high) range drawn per step
     return ale.getFloat("repeat_action_probability") == 0.0 and isinstance(frameskip, int)
+
+
+class FreshBox2DWorld(gym.Wrapper, gym.utils.RecordConstructorArgs):
+    """Give a Box2D environment a new physics world at every reset, so that a seeded episode is the same whichever
+    episodes the env played before.
+
+    gymnasium's BipedalWalker-v3 keeps one ``Box2D.b2World`` for its lifetime and only removes its bodies at a reset;
+    the world's internal state (contact and broad-phase bookkeeping, the order in which it solves bodies) then depends
+    on the earlier episodes, and the same ``reset(seed=s)`` with the same actions gives another episode (measured with
+    gymnasium 1.4 and box2d 2.3.10: 20 of 20 episodes of a fixed linear policy changed after two other episodes in the
+    same env). The ES play every episode from its own seed on whichever slot is free, so without this wrapper their
+    returns on BipedalWalker depend on the slot schedule: on the number of envs and workers, and on anything that
+    changes which slot runs which episode. With it, ``reset(seed=s)`` gives the same episode every time (test in
+    ``tests/test_wrappers.py``). Environments that build their world in ``reset`` (LunarLander-v3) do not need it.
+
+    :param env: a gymnasium Box2D environment whose unwrapped env has ``world`` and ``_destroy()`` (BipedalWalker)
+    """
+
+    def __init__(self, env: gym.Env) -> None:
+        gym.utils.RecordConstructorArgs.__init__(self)
+        gym.Wrapper.__init__(self, env)
+        unwrapped = env.unwrapped
+        if not (hasattr(unwrapped, "world") and callable(getattr(unwrapped, "_destroy", None))):
+            raise ValueError(
+                f"FreshBox2DWorld needs a Box2D env with a `world` and a `_destroy()` method (e.g. BipedalWalker-v3), "
+                f"got {type(unwrapped).__name__}"
+            )
+
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None) -> tuple[Any, dict[str, Any]]:
+        """Remove the bodies, put a new ``Box2D.b2World`` in place of the old one, then reset as the env does.
+
+        :param seed: the reset seed, passed on
+        :param options: the reset options, passed on
+        :return: the env's first observation and info
+        """
+        import Box2D
+
+        unwrapped: Any = self.env.unwrapped
+        unwrapped._destroy()  # the bodies leave the old world; the env's own reset then finds nothing to remove
+        unwrapped.world = Box2D.b2World()
+        return self.env.reset(seed=seed, options=options)
