@@ -76,6 +76,7 @@ NAVIGATION: dict[str, list[tuple[str | None, str]]] = {
         ("Ablation: BipedalWalker with clipped output", "results/ablations/bipedal_identity/README"),
         ("Ablation: BipedalWalker with tanh output", "results/ablations/bipedal_tanh/README"),
         ("Ablation: re-evaluation of the best candidate", "results/ablations/reevaluate_best/README"),
+        ("Ablation: observation statistics updated every step", "results/ablations/perstep_norm/README"),
     ],
     "results/restarts/README": [
         ("IPOP restarting from the best candidate", "results/restarts/ipop_best/README"),
