@@ -17,6 +17,8 @@ from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.vec_env import VecNormalize
 
+from sb3_es.common import lifecycle
+
 
 #: the algorithms' renamed keywords: (former name, name, a value that changes training, the other keywords it needs)
 RENAMED = [
@@ -29,11 +31,9 @@ RENAMED = [
 def _signal_handlers_restored():
     """Every test ends with the SIGTERM and SIGINT handlers it started with: a test that starts Ray itself (as a user
     would) leaves ray.init's SIGTERM handler behind, and later tests assert the default one."""
-    handlers = {signum: signal.getsignal(signum) for signum in (signal.SIGTERM, signal.SIGINT)}
+    handlers = lifecycle._signal_handlers()
     yield
-    for signum, handler in handlers.items():
-        if handler is not None and signal.getsignal(signum) is not handler:
-            signal.signal(signum, handler)
+    lifecycle._restore_signal_handlers(handlers)
 
 
 def normalized_env(env_id="Pendulum-v1", n_envs=2):

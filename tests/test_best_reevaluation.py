@@ -98,10 +98,10 @@ def test_reevaluation_changes_which_candidate_is_best_but_not_the_search(n_worke
     assert reevaluating.n_best_reevaluations == 4 and reevaluating.num_timesteps == plain.num_timesteps + 4 * 200
     np.testing.assert_array_equal(reevaluating.strategy.mean, plain.strategy.mean)
     assert reevaluating.strategy.sigma == plain.strategy.sigma
-    for a, b in [(reevaluating.get_env().obs_rms, plain.get_env().obs_rms)]:
-        np.testing.assert_array_equal(a.mean, b.mean)
-        np.testing.assert_array_equal(a.var, b.var)
-        assert a.count == b.count
+    statistics, plain_statistics = reevaluating.get_env().obs_rms, plain.get_env().obs_rms
+    np.testing.assert_array_equal(statistics.mean, plain_statistics.mean)
+    np.testing.assert_array_equal(statistics.var, plain_statistics.var)
+    assert statistics.count == plain_statistics.count
     np.testing.assert_array_equal(reevaluating._last_fitness, plain._last_fitness)
 
 

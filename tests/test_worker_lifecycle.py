@@ -241,11 +241,11 @@ def test_local_ray_listens_on_loopback_only_and_is_shut_down_after_learn(monkeyp
     monkeypatch.delenv("RAY_ADDRESS", raising=False)
     assert not ray.is_initialized()
     probe = _RaySockets()
-    handlers = {signum: signal.getsignal(signum) for signum in (signal.SIGTERM, signal.SIGINT)}
+    handlers = lifecycle._signal_handlers()
     model = CSAES("LinearPolicy", "CartPole-v1", population_size=4, n_workers=2, worker_backend="ray", seed=0)
     try:
         model.learn(300, callback=probe)
-        assert {signum: signal.getsignal(signum) for signum in handlers} == handlers
+        assert lifecycle._signal_handlers() == handlers
     finally:
         ray.shutdown()
     # ray.init installs a SIGTERM handler (sys.exit): inside learn, learn's own (SIGTERM -> KeyboardInterrupt) stays
