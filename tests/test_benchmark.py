@@ -439,6 +439,16 @@ def test_the_campaign_table_lists_the_runs_stopped_with_a_checkpoint(tmp_path):
     assert "| Ant-v4 | 1e+07 | 1, 1.0 h | - | - | - | - |" in campaign_table(rows)
 
 
+def test_the_campaign_table_gives_the_runs_own_budget_where_it_is_not_the_papers():
+    from sb3_es.benchmark.report import campaign_table
+
+    rows = [dict(env="Ant-v4", algo="csa_es", seed=0, seconds=3600.0, budget=1e7)]
+    boxing = [dict(algo="csa_es", env="ALE/Boxing-v5", seed=0, budget=36_000_000, num_timesteps=900_000)]
+    lines = campaign_table(rows, boxing)
+    assert "| ALE/Boxing-v5 | 3.6e+07 (paper 2e+07) | (seed 0 at 2%) | - | - | - | - |" in lines
+    assert next(line for line in lines if line.startswith("| Ant-v4 |")).startswith("| Ant-v4 | 1e+07 | 1, 1.0 h |")
+
+
 def test_a_record_carries_the_training_clock_load_and_machine(tmp_path):
     """A run folder's evaluations with their training seconds and load become record columns (with the machine from
     done.json); a record made before the clock existed reads as NaN / empty."""

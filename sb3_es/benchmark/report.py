@@ -224,7 +224,9 @@ CAMPAIGN_ENVS = [*(env for env in PAPER if not env.startswith("ALE/")), "ALE/Pon
 
 def campaign_table(rows: list[dict], in_progress: list[dict] | None = None) -> list[str]:
     """README lines: per campaign env and algo, the seeds recorded and their summed wall time ("-": no run yet), and the
-    runs stopped with a checkpoint (``in_progress``: their progress, :func:`sb3_es.benchmark.checkpoints.load`)."""
+    runs stopped with a checkpoint (``in_progress``: their progress, :func:`sb3_es.benchmark.checkpoints.load`). The
+    budget column is the paper's, or the runs' own budgets beside it where they differ (Boxing at 20 000 full-length
+    episodes)."""
     runs: dict[tuple[str, str], dict[int, float]] = {}
     for r in rows:
         runs.setdefault((r["env"], r["algo"]), {})[r["seed"]] = float(r.get("seconds") or math.nan)
@@ -238,8 +240,15 @@ def campaign_table(rows: list[dict], in_progress: list[dict] | None = None) -> l
              "runs stopped with a checkpoint (`checkpoints/`), which the next `run` continues.", "",
              "| env | budget | " + " | ".join(PAPER_LABELS[a] for a in columns) + " |",
              "|---|---|" + "---|" * len(columns)]  # fmt: skip
+    budgets: dict[str, set[float]] = {}
+    for r in [*rows, *(in_progress or [])]:
+        if r.get("budget") not in (None, ""):
+            budgets.setdefault(r["env"], set()).add(float(r["budget"]))
     for env in CAMPAIGN_ENVS:
-        cells = [env, _fmt(PAPER[env]["budget"])]
+        paper_budget = PAPER[env]["budget"]
+        ours = sorted(budgets.get(env, set()))
+        cells = [env, _fmt(paper_budget) if ours in ([], [paper_budget])
+                 else ", ".join(map(_fmt, ours)) + f" (paper {_fmt(paper_budget)})"]
         for algo in columns:
             seeds = runs.get((env, algo))
             cell = "-"
