@@ -86,7 +86,7 @@ def test_run_then_report(tmp_path, capsys):
     assert (out / "headline.md").read_text().startswith("| env | CSA-ES | paper | ARS-V1 | paper |")
     status = (out / "README.md").read_text().split("## Campaign status: runs recorded")[1]
     cartpole = next(line for line in status.splitlines() if line.startswith("| CartPole-v1 |"))
-    assert cartpole.startswith("| CartPole-v1 | 5e+05 | 2, ") and cartpole.endswith("h | - | - | 2, 0.0 h | - |")
+    assert cartpole.startswith("| CartPole-v1 | 2000 (paper 5e+05) | 2, ") and cartpole.endswith("h | - | - | 2, 0.0 h | - |")
     assert "| Humanoid-v4 | 1e+07 | - | - | - | - | - |" in status and "| ALE/Pong-v5 |" in status
 
     # --update-docs rewrites only the generated blocks of the README and the algorithm pages
@@ -502,6 +502,13 @@ def test_report_puts_the_baselines_beside_the_paper_and_times_the_threshold(tmp_
     # a timing run (ES with n_workers=2, its own record folder) replaces the leaderboard's rows for its (env, algo)
     timing = [row("csa_es", 0, 1000, 500.0, 0.25, 1.0)]
     assert "| CartPole-v1 | 475 | 0.2 (1) | inf (1) | 7.5 \u2020 (2) |" in "\n".join(wall_clock_table(rows, timing))
+    # its two workers load the machine by ~2 themselves: shared only above 2.5
+    alone = [row("csa_es", 0, 1000, 500.0, 0.25, 2.4)]
+    assert "| CartPole-v1 | 475 | 0.2 (1) | inf (1) |" in "\n".join(wall_clock_table(rows, alone))
+    shared = [row("csa_es", 0, 1000, 500.0, 0.25, 2.6)]
+    assert "| CartPole-v1 | 475 | 0.2 \u2020 (1) | inf (1) |" in "\n".join(wall_clock_table(rows, shared))
+    # the leaderboard's one-process runs keep the plain threshold
+    assert "| CartPole-v1 | 475 | 0.5 \u2020 (1) |" in "\n".join(wall_clock_table([*rows[:3], dict(rows[3], load=2.0), rows[4]]))
 
 
 @pytest.mark.slow

@@ -264,6 +264,8 @@ def campaign_table(rows: list[dict], in_progress: list[dict] | None = None) -> l
 
 #: a run whose load average (about the number of busy cores) stayed at or below this ran alone on its machine
 ALONE_LOAD = 1.5
+#: the ES timing runs of the wall-clock table (``docs/results/wallclock/runs``) use ``n_workers=2``
+TIMING_WORKERS = 2
 
 
 def _timed(rows: list[dict]) -> dict[tuple[str, str], dict[int, list[dict]]]:
@@ -278,14 +280,16 @@ def _timed(rows: list[dict]) -> dict[tuple[str, str], dict[int, list[dict]]]:
 def wall_clock_table(rows: list[dict], timing_rows: list[dict] | None = None) -> list[str]:
     """README lines: per env with a threshold and both an ES and a PPO/DQN run with a training clock, the training
     wall-clock seconds to the paper's threshold (Table "stats2"), fastest seed, per algorithm and machine; a run
-    that shared its machine (mean load at its evaluations above :data:`ALONE_LOAD`) is marked.
+    that shared its machine (mean load at its evaluations above :data:`ALONE_LOAD`, plus one for the timing runs, whose
+    :data:`TIMING_WORKERS` workers keep two cores busy themselves) is marked.
 
     :param rows: the leaderboard's evaluation rows
     :param timing_rows: rows of runs made for this table (the ES with ``n_workers=2``, ``docs/results/wallclock/runs``); where
         an (env, algo) has such rows, they replace the leaderboard's for it
     """
     timed = _timed(rows)
-    timed.update(_timed(timing_rows or []))
+    timing = _timed(timing_rows or [])
+    timed.update(timing)
     es = {"csa_es", "sep_cma_es", "cma_es"}
     envs = [e for e in PAPER if PAPER[e]["threshold"] is not None
             and any((e, a) in timed for a in es) and any((e, a) in timed for a in ("ppo", "dqn", "ppo_linear", "dqn_linear"))]
@@ -294,7 +298,8 @@ def wall_clock_table(rows: list[dict], timing_rows: list[dict] | None = None) ->
     lines = ["", "## Wall-clock seconds to the paper's threshold on this machine", "",
              "Training time only (evaluations excluded) until the first evaluation that reaches the threshold of "
              "Table \"stats2\" (paper's metric), fastest seed; inf: not reached within the budget. In brackets: "
-             f"seeds timed. \u2020: the fastest seed shared its machine (mean load above {ALONE_LOAD}), so its time is "
+             f"seeds timed. \u2020: the fastest seed shared its machine (mean load above {ALONE_LOAD}, or "
+             f"{ALONE_LOAD + TIMING_WORKERS - 1} for the timing runs with {TIMING_WORKERS} workers), so its time is "
              "longer than alone. ES cells come from the timing runs with `n_workers=2` (`wallclock/runs`, the same "
              "returns as one process) where there are any, else from the leaderboard's records.", ""]  # fmt: skip
     algos = [a for a in (*PAPER_COLUMNS, *DRL_COLUMNS) if any((e, a) in timed for e in envs)]
@@ -315,7 +320,9 @@ def wall_clock_table(rows: list[dict], timing_rows: list[dict] | None = None) ->
                 reached = [r for r in evals if _either(r) >= threshold]
                 if reached and reached[0]["train_seconds"] < best:
                     best = reached[0]["train_seconds"]
-                    shared = float(np.nanmean([r["load"] for r in evals])) > ALONE_LOAD
+                    # a timing run's own two workers keep ~2 cores busy: it shared the machine above one more
+                    alone_load = ALONE_LOAD + (TIMING_WORKERS - 1) * ((env, algo) in timing)
+                    shared = float(np.nanmean([r["load"] for r in evals])) > alone_load
             mark = " \u2020" if shared else ""
             cells.append(f"{best:.1f}{mark} ({len(seeds)})" if best < 100 else f"{_fmt(best)}{mark} ({len(seeds)})")
         cells.append("; ".join(sorted(machines)) or "-")
