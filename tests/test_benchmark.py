@@ -508,7 +508,8 @@ def test_report_puts_the_baselines_beside_the_paper_and_times_the_threshold(tmp_
     shared = [row("csa_es", 0, 1000, 500.0, 0.25, 2.6)]
     assert "| CartPole-v1 | 475 | 0.2 \u2020 (1) | inf (1) |" in "\n".join(wall_clock_table(rows, shared))
     # the leaderboard's one-process runs keep the plain threshold
-    assert "| CartPole-v1 | 475 | 0.5 \u2020 (1) |" in "\n".join(wall_clock_table([*rows[:3], dict(rows[3], load=2.0), rows[4]]))
+    one_process_shared = [*rows[:3], dict(rows[3], load=2.0), rows[4]]
+    assert "| CartPole-v1 | 475 | 0.5 \u2020 (1) |" in "\n".join(wall_clock_table(one_process_shared))
 
 
 @pytest.mark.slow
