@@ -313,6 +313,8 @@ def wall_clock_table(rows: list[dict], timing_rows: list[dict] | None = None) ->
             if not seeds:
                 cells.append("-")
                 continue
+            # a timing run's own two workers keep ~2 cores busy: it shared the machine above one more
+            alone_load = ALONE_LOAD + (TIMING_WORKERS - 1 if (env, algo) in timing else 0)
             best, shared = math.inf, False
             for evals in seeds.values():
                 evals.sort(key=lambda r: r["timesteps"])
@@ -320,8 +322,6 @@ def wall_clock_table(rows: list[dict], timing_rows: list[dict] | None = None) ->
                 reached = [r for r in evals if _either(r) >= threshold]
                 if reached and reached[0]["train_seconds"] < best:
                     best = reached[0]["train_seconds"]
-                    # a timing run's own two workers keep ~2 cores busy: it shared the machine above one more
-                    alone_load = ALONE_LOAD + (TIMING_WORKERS - 1) * ((env, algo) in timing)
                     shared = float(np.nanmean([r["load"] for r in evals])) > alone_load
             mark = " \u2020" if shared else ""
             cells.append(f"{best:.1f}{mark} ({len(seeds)})" if best < 100 else f"{_fmt(best)}{mark} ({len(seeds)})")
