@@ -14,9 +14,10 @@ configs: ``n_envs`` 1, so a DummyVecEnv of one env) and measures training steps/
 
 ``n_envs=2`` is not the same algorithm: PPO collects ``2 x n_steps`` transitions per update, and DQN's
 ``train_freq``/``gradient_steps`` count vector steps, so it makes half the gradient steps per transition. The
-speed-ups below are therefore an upper bound on what parallel envs give at equal learning. Each measurement
-starts after a warm-up of ``learning_starts`` (DQN) or one rollout (PPO), so that the timed steps include the
-updates. The machine is shared: compare ratios within one run, not absolute figures across runs.
+speed-ups below are therefore an upper bound on what parallel envs give at equal learning. Each measurement is
+``throughput.learn_steps_per_second``: a warm-up ``learn(2000)`` (past DQN's ``learning_starts`` of 100, and at least
+one PPO rollout and its update), then one ``learn`` stopped by a callback, so that the timed steps include the updates.
+The machine is shared: compare ratios within one run, not absolute figures across runs.
 """
 
 from __future__ import annotations
@@ -25,11 +26,10 @@ import argparse
 import contextlib
 import io
 import tempfile
-import time
 import warnings
 from pathlib import Path
 
-from stable_baselines3.common.callbacks import BaseCallback
+from throughput import learn_steps_per_second  # this folder's script: one learn call stopped by a callback
 
 warnings.filterwarnings("ignore")
 
@@ -39,32 +39,6 @@ CONFIGS = Path(__file__).resolve().parents[1] / "hyperparams" / "baselines"
 PAIRS = ["ppo:CartPole-v1", "dqn:CartPole-v1", "ppo:LunarLander-v3", "dqn:LunarLander-v3", "ppo:Hopper-v4"]
 #: setting label -> (n_envs, rl-zoo3 vec_env_type)
 SETTINGS = {"dummy x1": (1, "dummy"), "dummy x2": (2, "dummy"), "subproc x2": (2, "subproc")}
-
-
-class _Clock(BaseCallback):
-    """Stop ``learn`` ``seconds`` after ``start_at`` steps; remember the steps and time of that stretch.
-
-    :param start_at: the step count from which to measure (after the warm-up)
-    :param seconds: measuring time
-    """
-
-    def __init__(self, start_at: int, seconds: float) -> None:
-        super().__init__()
-        self.start_at, self.seconds = start_at, seconds
-        self.t0: float | None = None
-        self.n0 = 0
-        self.rate = float("nan")
-
-    def _on_step(self) -> bool:
-        if self.t0 is None:
-            if self.num_timesteps >= self.start_at:
-                self.t0, self.n0 = time.perf_counter(), self.num_timesteps
-            return True
-        elapsed = time.perf_counter() - self.t0
-        if elapsed < self.seconds:
-            return True
-        self.rate = (self.num_timesteps - self.n0) / elapsed
-        return False
 
 
 def steps_per_second(algo: str, env_id: str, n_envs: int, vec_env_type: str, seconds: float) -> float:
@@ -78,13 +52,10 @@ def steps_per_second(algo: str, env_id: str, n_envs: int, vec_env_type: str, sec
         )  # fmt: skip
         with contextlib.redirect_stdout(io.StringIO()):  # the manager prints its hyperparameters and log path
             model, _ = manager.setup_experiment()
-        warm_up = int(getattr(model, "learning_starts", 0)) or int(getattr(model, "n_steps", 0)) * n_envs
-        clock = _Clock(start_at=warm_up + 1, seconds=seconds)
         try:
-            model.learn(10**9, callback=clock)
+            return learn_steps_per_second(lambda: model, seconds)
         finally:
             model.get_env().close()
-    return clock.rate
 
 
 def main() -> None:
